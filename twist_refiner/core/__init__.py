@@ -1,0 +1,5 @@
+"""The pure core of Twist Refiner: numpy only, no Blender.
+
+Rotations, swing-twist decomposition, twist-error detection and correction, chain
+detection from bone names, BVH reading and writing, synthetic errors and metrics.
+"""

@@ -1,0 +1,391 @@
+"""Detect and remove axial twist errors on one parent-child joint chain.
+
+Inputs are per-sample local rotations as (T, 4) unit quaternions (w, x, y, z), each
+relative to the bone's rest orientation in the bone's own frame, plus the chain's rest
+geometry. Nothing here knows about Blender or file formats.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import quaternion as Q
+
+ESTIMATORS = ("kinematic", "paper")
+"""`kinematic`: the default, exact child twist from the whole child rotation, with
+level-shift validation. `paper`: the published azimuth estimator and Eq. 13 accumulation."""
+
+DEFAULT_THRESHOLD = 120.0
+"""Degrees per second of counter-rotation; 1° between frames at 120 fps, 4° at 30 fps."""
+
+DEFAULT_MAX_INTERVAL = 2.0
+"""Seconds: a twist offset that does not return within this is not corrected."""
+
+
+@dataclass(frozen=True)
+class ChainGeometry:
+    """Rest geometry of a parent-child(-grandchild) chain.
+
+    axis: unit twist axis in the parent's rest frame (direction to the child's head).
+    child_rest: quaternion of the child's rest orientation in the parent's rest frame.
+    grandchild_dir: unit child-to-grandchild vector in the child's frame (used by the
+        `paper` estimator only).
+    """
+
+    axis: np.ndarray
+    child_rest: np.ndarray = field(default_factory=lambda: Q.identity())
+    grandchild_dir: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
+
+    @property
+    def axis_in_child(self) -> np.ndarray:
+        """The twist axis expressed in the child's own frame."""
+        return Q.rotate(Q.conjugate(self.child_rest), self.axis)
+
+
+@dataclass(frozen=True)
+class RefineSettings:
+    """What the user chooses: threshold (°/s), estimator, longest interval (s)."""
+
+    threshold: float = DEFAULT_THRESHOLD
+    estimator: str = "kinematic"
+    max_interval: float = DEFAULT_MAX_INTERVAL
+
+
+@dataclass(frozen=True)
+class Interval:
+    """One flagged run of samples with a twist offset.
+
+    first, last: sample indices (inclusive). peak: the signed offset of largest
+    magnitude, degrees. confidence: 0-1, how clean the counter-rotation evidence is.
+    """
+
+    first: int
+    last: int
+    peak: float
+    confidence: float
+    corrected: bool = True
+
+
+@dataclass
+class ChainResult:
+    """Corrected rotations, the per-sample offset removed (degrees) and the intervals."""
+
+    parent: np.ndarray
+    child: np.ndarray
+    offset: np.ndarray
+    intervals: list[Interval]
+
+
+def add_twist(parent: np.ndarray, child: np.ndarray, geometry: ChainGeometry, offset: np.ndarray):
+    """Twist the parent by `offset` (radians, per sample) about the chain axis, compensating the child.
+
+    q'_P = q_P ⊗ rot(a, δ) and q'_C = rot(Rrel⁻¹·a, −δ) ⊗ q_C (Eq. 14-15), so the child's
+    global orientation is unchanged. Samples whose offset is exactly 0 are returned bit
+    for bit. The same function injects synthetic errors and removes detected ones.
+    """
+    offset = np.asarray(offset, dtype=float)
+    rows = np.flatnonzero(offset != 0.0)
+    new_parent = np.array(parent, dtype=float, copy=True)
+    new_child = np.array(child, dtype=float, copy=True)
+    if rows.size:
+        turn = Q.from_axis_angle(geometry.axis, offset[rows])
+        counter = Q.from_axis_angle(geometry.axis_in_child, -offset[rows])
+        new_parent[rows] = Q.multiply(new_parent[rows], turn)
+        new_child[rows] = Q.multiply(counter, new_child[rows])
+    return new_parent, new_child
+
+
+def validate_geometry(geometry: ChainGeometry) -> None:
+    """Raise ValueError for a chain whose twist axis is undefined."""
+    axis = np.asarray(geometry.axis, dtype=float)
+    if axis.shape != (3,) or not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-9:
+        raise ValueError("the chain has no twist axis: the child bone starts where the parent starts")
+
+
+def _validate_rotations(name: str, q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or q.shape[1] != 4:
+        raise ValueError(f"{name} rotations must have shape (frames, 4), got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(q), axis=1))[0])
+        raise ValueError(f"{name} rotations contain NaN or infinite values (first at sample {bad})")
+    return Q.normalize(q)
+
+
+def kinematic_changes(parent: np.ndarray, child: np.ndarray, geometry: ChainGeometry):
+    """Per-step counter-twist, common twist and non-twist motion (radians), shape (T-1,).
+
+    The parent's step r_P = q_P(t-1)* ⊗ q_P(t) and the child's step in the parent's frame
+    r_C = M(t) ⊗ M(t-1)*, M = Rrel ⊗ q_C ⊗ Rrel*, both have twist components about the
+    axis that shift by exactly +Δe and −Δe under an error e; neither needs a grandchild
+    vector, so nothing degrades when the limb is straight. Returns
+    counter: the error jump estimate, half the twist difference (Δe plus natural motion);
+    common: the twist sum, unchanged by errors; other: the non-twist motion of the
+    parent and of the child's global orientation, also unchanged by errors.
+    """
+    a = geometry.axis
+    step_p = Q.multiply(Q.conjugate(parent[:-1]), parent[1:])
+    in_parent = Q.conjugate_by(geometry.child_rest, child)
+    step_c = Q.multiply(in_parent[1:], Q.conjugate(in_parent[:-1]))
+    twist_p, swing_p = Q.twist_swing_angles(step_p, a)
+    twist_c = Q.twist_angle(step_c, a)
+    common = Q.wrap(twist_p + twist_c)
+    counter = Q.wrap(twist_p - 0.5 * common)
+    composite = Q.multiply(parent, in_parent)
+    # Step angle from the dot product: cheaper than angle_between, precise enough here.
+    dot = np.minimum(np.abs(np.sum(composite[:-1] * composite[1:], axis=-1)), 1.0)
+    other = 2.0 * np.arccos(dot) + swing_p
+    return counter, common, other
+
+
+def paper_changes(parent: np.ndarray, child: np.ndarray, geometry: ChainGeometry):
+    """Parent twist change (Eq. 2-9) and child azimuth change (Eq. 10-12), radians, (T-1,)."""
+    a = Q.normalize_vector(geometry.axis)
+    theta_p = Q.twist_angle(parent, a)
+    in_parent = Q.multiply(geometry.child_rest, child)
+    v = Q.rotate(in_parent, geometry.grandchild_dir)
+    e1 = Q.perpendicular(a)
+    e2 = np.cross(a, e1)
+    v_perp = v - (v @ a)[:, None] * a
+    psi = np.arctan2(v_perp @ e2, v_perp @ e1)
+    return Q.wrap(np.diff(theta_p)), Q.wrap(np.diff(psi))
+
+
+def _paper_offset(d_parent: np.ndarray, d_child: np.ndarray, tau: float):
+    """Eq. 13: per-step error and its running sum, with the evidence ratio per step."""
+    smaller = np.minimum(np.abs(d_parent), np.abs(d_child))
+    flagged = (d_parent * d_child < 0.0) & (smaller > tau)
+    err = np.where(flagged, np.sign(d_parent) * smaller, 0.0)
+    larger = np.maximum(np.abs(d_parent), np.abs(d_child))
+    ratio = np.divide(smaller, larger, out=np.zeros_like(smaller), where=larger > 0)
+    offset = np.concatenate(([0.0], np.cumsum(err)))
+    return offset, flagged, ratio
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) index pairs of the True runs of a boolean array."""
+    if not mask.any():
+        return []
+    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1) - 1
+    return list(zip(starts.tolist(), ends.tolist()))
+
+
+NOISE_FACTOR = 6.0
+"""A jump must exceed this many robust standard deviations of the chain's own counter-twist noise."""
+
+PURITY = 0.65
+"""Share of a step's unusual motion that must be counter-twist for the step to count as a jump.
+
+A natural twist of the parent alone (or the child alone) scores exactly 0.5.
+"""
+
+CLOSE_SHARE = 0.25
+"""A jump that brings the offset back to within this share of its level closes the interval."""
+
+
+def _local_baseline(x: np.ndarray) -> np.ndarray:
+    """Median of the two steps before and the two after each step: the local natural motion."""
+    p = np.concatenate((x[:1], x[:1], x, x[-1:], x[-1:]))
+    a, b, c, d = p[:-4], p[1:-3], p[3:-1], p[4:]
+    # The median of four values is their sum less the largest and the smallest, halved.
+    high = np.maximum(np.maximum(a, b), np.maximum(c, d))
+    low = np.minimum(np.minimum(a, b), np.minimum(c, d))
+    return 0.5 * (a + b + c + d - high - low)
+
+
+def _find_jumps(counter, common, other, tau: float):
+    """Steps where the chain counter-twists, with the jump size and its purity.
+
+    A step is a jump when its counter-twist stands out from the neighbouring steps (above
+    the threshold and the chain's own noise) and most of what is unusual about the step
+    is counter-twist: a whole-pose jump (the T-pose frame, a glitch) changes the common
+    twist and the non-twist motion too, which errors never do.
+    Returns (steps, sizes, purities, tolerance).
+    """
+    jump = Q.wrap(counter - _local_baseline(counter))
+    noise = 1.4826 * np.median(np.abs(jump))
+    tolerance = max(tau, NOISE_FACTOR * noise)
+    # Jumps a few steps apart spoil each other's median: measure each suspect step
+    # against the nearest steps that are not suspect, the same way for every signal.
+    suspect = np.abs(jump) > tolerance
+    quiet = np.flatnonzero(~suspect)
+    rows = np.flatnonzero(suspect)
+
+    def detrend(x: np.ndarray) -> np.ndarray:
+        d = Q.wrap(x - _local_baseline(x))
+        if quiet.size and rows.size:
+            pos = np.searchsorted(quiet, rows)
+            before = x[quiet[np.clip(pos - 1, 0, quiet.size - 1)]]
+            after = x[quiet[np.clip(pos, 0, quiet.size - 1)]]
+            d[rows] = Q.wrap(x[rows] - 0.5 * (before + after))
+        return d
+
+    jump = detrend(counter)
+    unusual = 0.5 * np.abs(detrend(common)) + np.maximum(0.0, detrend(other))
+    purity = np.abs(jump) / (np.abs(jump) + unusual + 1e-12)
+    steps = np.flatnonzero((np.abs(jump) > tolerance) & (purity > PURITY))
+    return steps, jump[steps], purity[steps], tolerance
+
+
+def _pair_jumps(steps, sizes, tolerance: float, max_len: int):
+    """Group jumps into intervals whose offset returns to zero: the best-closing grouping.
+
+    A run of consecutive jumps forms an interval when its running sum (the offset) comes
+    back to within max(tolerance, CLOSE_SHARE x the level before the last jump) of zero
+    within `max_len` samples. Runs are chosen by dynamic programming to maximise the
+    jumps explained, each weighted by how well its run closes: a jump whose partner was
+    missed (say, hidden in a whole-pose glitch) stays unexplained instead of borrowing the
+    next interval's onset. Returns a list of (first_jump, last_jump, residual) index runs.
+    """
+    n = len(steps)
+    best = np.zeros(n + 1)
+    choice: list[tuple[int, float] | None] = [None] * (n + 1)
+    for i in range(1, n + 1):
+        best[i], choice[i] = best[i - 1], None
+        last = i - 1
+        level = sizes[last]
+        # Walk back over candidate starts a: the run is jumps a..last.
+        for a in range(last - 1, -1, -1):
+            if steps[last] - steps[a] > max_len:
+                break
+            before = float(Q.wrap(np.sum(sizes[a:last])))
+            closing = float(Q.wrap(before + level))
+            allowed = max(tolerance, CLOSE_SHARE * abs(before))
+            if abs(closing) >= allowed or abs(before) < tolerance:
+                continue
+            score = best[a] + (last - a + 1) * (1.0 - abs(closing) / allowed)
+            if score > best[i]:
+                best[i], choice[i] = score, (a, closing)
+    runs = []
+    i = n
+    while i > 0:
+        if choice[i] is None:
+            i -= 1
+            continue
+        a, closing = choice[i]
+        runs.append((a, i - 1, closing))
+        i = a
+    return runs[::-1]
+
+
+def _kinematic_offset(counter, common, other, tau: float, max_len: int):
+    """Level-shift offsets from validated, paired counter-twist jumps.
+
+    Inside an interval the offset is the running sum of its jumps, with the closing
+    mismatch spread over its levels; outside, it is exactly zero, so residuals never
+    accumulate into drift. A jump left unpaired (an offset that does not return within
+    `max_len` samples, or before the clip ends) is flagged but not corrected.
+    Returns offset (T,) and (first, last, peak, confidence, corrected) per interval.
+    """
+    offset = np.zeros(counter.size + 1)
+    steps, sizes, purity, tolerance = _find_jumps(counter, common, other, tau)
+    if steps.size == 0:
+        return offset, []
+    records = []
+    paired = np.zeros(steps.size, dtype=bool)
+    for a, b, closing in _pair_jumps(steps, sizes, tolerance, max_len):
+        paired[a : b + 1] = True
+        levels = Q.wrap(np.cumsum(sizes[a:b]))
+        levels = levels - closing * np.arange(1, b - a + 1) / (b - a + 1)
+        samples = steps[a : b + 1] + 1  # a jump lies between samples step and step + 1
+        for value, first, end in zip(levels, samples[:-1], samples[1:]):
+            offset[first:end] = value
+        allowed = max(tolerance, CLOSE_SHARE * abs(Q.wrap(np.sum(sizes[a:b]))))
+        quality = 1.0 - abs(closing) / allowed
+        peak = float(levels[np.argmax(np.abs(levels))])
+        records.append((int(samples[0]), int(samples[-1] - 1), peak, float(np.mean(purity[a : b + 1])) * quality, True))
+    for k in np.flatnonzero(~paired):
+        sample = int(steps[k] + 1)
+        records.append((sample, sample, float(sizes[k]), 0.5 * float(purity[k]), False))
+    records.sort()
+    return offset, records
+
+
+def refine_chain(
+    parent: np.ndarray,
+    child: np.ndarray,
+    geometry: ChainGeometry,
+    *,
+    fps: float,
+    settings: RefineSettings = RefineSettings(),
+    keep: list[tuple[int, int]] | None = None,
+) -> ChainResult:
+    """Detect twist errors on one chain and remove them from the parent.
+
+    parent, child: (T, 4) local rotations. fps converts the threshold (°/s) and the
+    longest interval (s) to samples. keep: if given, only offsets inside these
+    (first, last) sample ranges are removed; other intervals are reported uncorrected.
+    """
+    validate_geometry(geometry)
+    if settings.estimator not in ESTIMATORS:
+        raise ValueError(f"unknown estimator {settings.estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+    if not fps > 0:
+        raise ValueError("the frame rate must be positive")
+    parent = _validate_rotations("parent", parent)
+    child = _validate_rotations("child", child)
+    if parent.shape != child.shape:
+        raise ValueError("parent and child must have the same number of samples")
+    geometry = ChainGeometry(
+        Q.normalize_vector(np.asarray(geometry.axis, float)),
+        Q.normalize(np.asarray(geometry.child_rest, float)),
+        Q.normalize_vector(np.asarray(geometry.grandchild_dir, float)),
+    )
+    samples = parent.shape[0]
+    if samples < 3:
+        return ChainResult(parent, child, np.zeros(samples), [])
+    tau = np.radians(settings.threshold) / fps
+    max_len = max(1, int(round(settings.max_interval * fps)))
+
+    if settings.estimator == "paper":
+        d_parent, d_child = paper_changes(parent, child, geometry)
+        offset, flagged, ratio = _paper_offset(d_parent, d_child, tau)
+        records = []
+        for first, last in _runs(np.abs(offset) > 0.0):
+            seg = offset[first : last + 1]
+            steps = flagged[max(0, first - 1) : last + 1]
+            conf = float(np.mean(ratio[max(0, first - 1) : last + 1][steps])) if steps.any() else 0.0
+            records.append((first, last, float(seg[np.argmax(np.abs(seg))]), conf, True))
+    else:
+        counter, common, other = kinematic_changes(parent, child, geometry)
+        offset, records = _kinematic_offset(counter, common, other, tau, max_len)
+
+    if keep is not None:
+        mask = np.zeros(samples, dtype=bool)
+        for first, last in keep:
+            mask[max(0, first) : last + 1] = True
+        offset = np.where(mask, offset, 0.0)
+        records = [(f, l, p, c, ok and bool(mask[f : l + 1].any())) for f, l, p, c, ok in records]
+
+    intervals = [
+        Interval(int(f), int(l), float(np.degrees(p)), float(np.clip(c, 0.0, 1.0)), bool(ok))
+        for f, l, p, c, ok in records
+    ]
+    new_parent, new_child = add_twist(parent, child, geometry, -offset)
+    return ChainResult(new_parent, new_child, np.degrees(offset), intervals)
+
+
+def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings(), keep=None):
+    """Refine several chains of one skeleton in order (root-first), each seeing the last's output.
+
+    rotations: bone name -> (T, 4). geometries: Chain -> ChainGeometry. keep: optional
+    Chain -> list of (first, last) sample ranges. Returns (new rotations, Chain -> ChainResult).
+    """
+    current = dict(rotations)
+    results = {}
+    for chain in chains:
+        result = refine_chain(
+            current[chain.parent],
+            current[chain.child],
+            geometries[chain],
+            fps=fps,
+            settings=settings,
+            keep=None if keep is None else keep.get(chain, []),
+        )
+        current[chain.parent] = result.parent
+        current[chain.child] = result.child
+        results[chain] = result
+    return current, results

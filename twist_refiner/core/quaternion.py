@@ -1,0 +1,313 @@
+"""Vectorized unit-quaternion helpers over arrays of shape (..., 4), stored (w, x, y, z).
+
+Every function broadcasts over leading dimensions, so one call handles every frame
+(and every chain) at once. Angles are in radians unless a name says degrees.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_EPS = 1e-12
+
+
+def identity(shape: tuple[int, ...] = ()) -> np.ndarray:
+    """Identity rotations of the given leading shape."""
+    q = np.zeros(shape + (4,))
+    q[..., 0] = 1.0
+    return q
+
+
+def normalize(q: np.ndarray) -> np.ndarray:
+    """Scale to unit length; a zero quaternion becomes the identity rather than NaN."""
+    q = np.asarray(q, dtype=float)
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    out = np.divide(q, n, out=np.zeros_like(q), where=n > _EPS)
+    out[..., 0] = np.where(n[..., 0] > _EPS, out[..., 0], 1.0)
+    return out
+
+
+def normalize_vector(v: np.ndarray) -> np.ndarray:
+    """Unit vectors; zero-length vectors stay zero (callers decide what that means)."""
+    v = np.asarray(v, dtype=float)
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.divide(v, n, out=np.zeros_like(v), where=n > _EPS)
+
+
+def conjugate(q: np.ndarray) -> np.ndarray:
+    """Inverse of a unit quaternion."""
+    q = np.asarray(q, dtype=float)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+inverse = conjugate
+
+
+def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b (apply b first, then a)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
+
+
+def conjugate_by(r: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """r ⊗ q ⊗ r* for one fixed rotation r: q's rotation expressed in r's frame.
+
+    Conjugation only rotates the vector part, so this is one small matrix product.
+    """
+    q = np.asarray(q, dtype=float)
+    out = np.empty(q.shape)
+    out[..., 0] = q[..., 0]
+    out[..., 1:] = q[..., 1:] @ to_matrix(r).T
+    return out
+
+
+def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors v (..., 3) by unit quaternions q (..., 4)."""
+    q = np.asarray(q, dtype=float)
+    v = np.asarray(v, dtype=float)
+    w = q[..., :1]
+    u = q[..., 1:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def from_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rotation by `angle` about unit `axis`; axis (..., 3), angle (...)."""
+    axis = normalize_vector(axis)
+    half = 0.5 * np.asarray(angle, dtype=float)[..., None]
+    return np.concatenate((np.cos(half), np.sin(half) * axis), axis=-1)
+
+
+def to_axis_angle(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Axis (..., 3) and angle (...) in [0, π]; the identity gets axis +Y (Blender's choice)."""
+    q = positive_w(normalize(q))
+    s = np.linalg.norm(q[..., 1:], axis=-1)
+    angle = 2.0 * np.arctan2(s, q[..., 0])
+    axis = np.divide(q[..., 1:], s[..., None], out=np.zeros(q.shape[:-1] + (3,)), where=s[..., None] > _EPS)
+    axis[..., 1] = np.where(s > _EPS, axis[..., 1], 1.0)
+    return axis, angle
+
+
+def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Geodesic angle (radians, [0, π]) between unit rotations a and b, sign-insensitive.
+
+    Taken from the relative rotation's vector part, which stays accurate for tiny angles.
+    """
+    return rotation_angle(multiply(conjugate(a), b))
+
+
+def rotation_angle(q: np.ndarray) -> np.ndarray:
+    """Angle (radians, [0, π]) of each rotation."""
+    q = np.asarray(q, dtype=float)
+    return 2.0 * np.arctan2(np.linalg.norm(q[..., 1:], axis=-1), np.abs(q[..., 0]))
+
+
+def positive_w(q: np.ndarray) -> np.ndarray:
+    """Pick the representative with w >= 0 of each rotation."""
+    q = np.asarray(q, dtype=float)
+    return np.where(q[..., :1] < 0.0, -q, q)
+
+
+def make_continuous(q: np.ndarray, axis: int = -2) -> np.ndarray:
+    """Flip signs along `axis` (time) so consecutive quaternions lie in one hemisphere.
+
+    Blender interpolates quaternion channels component-wise, so a sign flip between two
+    keys would swing the bone the long way round.
+    """
+    q = np.moveaxis(np.asarray(q, dtype=float), axis, 0).copy()
+    if len(q) < 2:
+        return np.moveaxis(q, 0, axis)
+    dots = np.sum(q[1:] * q[:-1], axis=-1)
+    flips = np.cumsum(dots < 0.0, axis=0) % 2
+    q[1:] *= np.where(flips[..., None] == 1, -1.0, 1.0)
+    return np.moveaxis(q, 0, axis)
+
+
+def twist_angle(q: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Signed twist angle (radians, (-π, π]) of q about unit `axis` by the projection form.
+
+    Equal to the paper's direct method (Eq. 3-8). Where the swing is 180° the twist is
+    undefined; the projection is then zero and the angle returned is 0, never NaN.
+    """
+    return twist_swing_angles(q, axis)[0]
+
+
+def twist_swing_angles(q: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Twist angle (signed, (-π, π]) and swing angle ([0, π]) of q about unit `axis`.
+
+    With p = q.xyz · axis, the twist is (w, p·axis) normalized and the swing's half-angle
+    cosine is sqrt(w² + p²), so both come from two numbers per rotation.
+    """
+    q = np.asarray(q, dtype=float)
+    axis = normalize_vector(axis)
+    proj = q[..., 1:] @ axis if axis.ndim == 1 else np.sum(q[..., 1:] * axis, axis=-1)
+    w = q[..., 0]
+    # Taking w >= 0 keeps 2*atan2 inside (-π, π]: q and -q give the same twist.
+    sign = np.where(w < 0.0, -1.0, 1.0)
+    twist = 2.0 * np.arctan2(sign * proj, sign * w)
+    kept = w * w + proj * proj
+    swing = 2.0 * np.arctan2(np.sqrt(np.maximum(0.0, np.sum(q * q, axis=-1) - kept)), np.sqrt(kept))
+    return twist, swing
+
+
+def swing_twist(q: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Decompose q = swing ⊗ twist, twist about `axis` and swing orthogonal to it.
+
+    Uses the paper's direct method (Eq. 2-7): the swing carries `axis` onto q(axis) along
+    the shortest arc, and the twist is what remains. At the singular configuration
+    (q turns `axis` by 180°) the shortest arc is not unique; the swing is then taken about
+    a fixed axis perpendicular to `axis`, which keeps the result exact and NaN-free.
+    """
+    q = normalize(q)
+    axis = np.broadcast_to(normalize_vector(axis), q.shape[:-1] + (3,))
+    w = rotate(q, axis)
+    swing = shortest_arc(axis, w)
+    twist = multiply(conjugate(swing), q)
+    return swing, twist
+
+
+def shortest_arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotation taking unit vector a to unit vector b along the great circle.
+
+    Built as normalize(1 + a·b, a × b), which equals (cos φ/2, n sin φ/2) of Eq. 4-6
+    without an arccos; for opposite vectors it turns 180° about a perpendicular axis.
+    """
+    a = normalize_vector(a)
+    b = normalize_vector(b)
+    cross = np.cross(a, b)
+    dot = np.sum(a * b, axis=-1)
+    q = np.concatenate(((1.0 + dot)[..., None], cross), axis=-1)
+    opposite = (1.0 + dot) < 1e-9
+    if np.any(opposite):
+        perp = perpendicular(a)
+        q = np.where(opposite[..., None], np.concatenate((np.zeros_like(dot)[..., None], perp), axis=-1), q)
+    return normalize(q)
+
+
+def perpendicular(a: np.ndarray) -> np.ndarray:
+    """A unit vector perpendicular to each unit vector a (deterministic choice)."""
+    a = np.asarray(a, dtype=float)
+    helper = np.where(
+        (np.abs(a[..., 0]) < 0.9)[..., None], np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    )
+    return normalize_vector(np.cross(a, helper))
+
+
+def wrap(angle: np.ndarray) -> np.ndarray:
+    """Wrap radians to (-π, π]."""
+    a = np.asarray(angle, dtype=float)
+    return a - 2.0 * np.pi * np.ceil((a - np.pi) / (2.0 * np.pi))
+
+
+def wrap_degrees(angle: np.ndarray) -> np.ndarray:
+    """Wrap degrees to (-180, 180]."""
+    a = np.asarray(angle, dtype=float)
+    return 180.0 - np.mod(180.0 - a, 360.0)
+
+
+def from_matrix(m: np.ndarray) -> np.ndarray:
+    """Quaternions (..., 4) from rotation matrices (..., 3, 3), numerically stable branch choice."""
+    m = np.asarray(m, dtype=float)
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    tr = m00 + m11 + m22
+    cands = np.stack(
+        (
+            np.stack((1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]), -1),
+            np.stack((m[..., 2, 1] - m[..., 1, 2], 1 + m00 - m11 - m22, m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]), -1),
+            np.stack((m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 - m00 + m11 - m22, m[..., 1, 2] + m[..., 2, 1]), -1),
+            np.stack((m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1], 1 - m00 - m11 + m22), -1),
+        ),
+        axis=-2,
+    )
+    choice = np.argmax(np.stack((tr, m00, m11, m22), -1), axis=-1)
+    q = np.take_along_axis(cands, choice[..., None, None], axis=-2)[..., 0, :]
+    return positive_w(normalize(q))
+
+
+def to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) from unit quaternions."""
+    w, x, y, z = np.moveaxis(normalize(q), -1, 0)
+    return np.stack(
+        (
+            np.stack((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)), -1),
+            np.stack((2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)), -1),
+            np.stack((2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)), -1),
+        ),
+        axis=-2,
+    )
+
+
+_AXIS_INDEX = {"X": 0, "Y": 1, "Z": 2}
+
+
+def from_euler(angles: np.ndarray, order: str) -> np.ndarray:
+    """Quaternions from Euler angles (radians, (..., 3) as X, Y, Z values) in Blender's sense.
+
+    Blender's order 'XYZ' applies X first, then Y, then Z (R = Rz · Ry · Rx); BVH channel
+    lists 'Zrotation Yrotation Xrotation' are the same rotation as Blender's 'XYZ'.
+    """
+    angles = np.asarray(angles, dtype=float)
+    q = identity(angles.shape[:-1])
+    for letter in order:
+        i = _AXIS_INDEX[letter]
+        e = np.zeros(3)
+        e[i] = 1.0
+        q = multiply(from_axis_angle(e, angles[..., i]), q)
+    return q
+
+
+def to_euler(q: np.ndarray, order: str, reference: np.ndarray | None = None) -> np.ndarray:
+    """Euler angles (..., 3) as X, Y, Z values for Blender order `order`.
+
+    With `reference` (previous angles, same shape), each result is the equivalent Euler
+    triple closest to it, so animation curves get no new 360° jumps.
+    """
+    m = to_matrix(q)
+    i, j, k = (_AXIS_INDEX[c] for c in order)
+    # R = R_k · R_j · R_i ; parity of the permutation decides the signs.
+    parity = 1.0 if (j - i) % 3 == 1 else -1.0
+    sy = -parity * m[..., k, i]
+    first = np.arctan2(parity * m[..., k, j], m[..., k, k])
+    middle = np.arcsin(np.clip(sy, -1.0, 1.0))
+    last = np.arctan2(parity * m[..., j, i], m[..., i, i])
+    gimbal = np.abs(sy) > 1.0 - 1e-9
+    if np.any(gimbal):
+        first = np.where(gimbal, np.arctan2(-parity * m[..., j, k], m[..., j, j]), first)
+        last = np.where(gimbal, 0.0, last)
+    out = np.empty(m.shape[:-2] + (3,))
+    out[..., i] = first
+    out[..., j] = middle
+    out[..., k] = last
+    if reference is not None:
+        out = euler_closest(out, order, np.asarray(reference, dtype=float))
+    return out
+
+
+def euler_closest(angles: np.ndarray, order: str, reference: np.ndarray) -> np.ndarray:
+    """Among the Euler triples equal to `angles`, pick the one nearest `reference`."""
+    i, j, k = (_AXIS_INDEX[c] for c in order)
+    alt = angles.copy()
+    alt[..., i] += np.pi
+    alt[..., j] = np.pi - alt[..., j]
+    alt[..., k] += np.pi
+    best = None
+    best_cost = None
+    for cand in (angles, alt):
+        cand = reference + wrap(cand - reference)
+        cost = np.sum((cand - reference) ** 2, axis=-1)
+        if best is None:
+            best, best_cost = cand, cost
+        else:
+            take = cost < best_cost
+            best = np.where(take[..., None], cand, best)
+            best_cost = np.where(take, cost, best_cost)
+    return best
+

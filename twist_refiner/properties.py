@@ -1,0 +1,142 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Data the add-on stores in the .blend: tool settings, chain sets, refine results.
+
+- `Scene.twist_refiner` (TwistRefinerSettings): threshold, estimator, frame range.
+- `Armature.twist_refiner_chains` (TwistChainSet): the chains for that rig.
+- `Action.twist_refiner_results` (TwistResults): the flagged intervals of the last run,
+  kept with the action so the review survives save and reload.
+"""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import (
+    BoolProperty,
+    CollectionProperty,
+    EnumProperty,
+    FloatProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
+
+from .core import engine
+
+ESTIMATOR_ITEMS = [
+    ("KINEMATIC", "Kinematic", "Child twist from the whole child rotation, with level-shift checks (recommended)"),
+    ("PAPER", "Paper", "The published azimuth estimator, for comparison and reproduction"),
+]
+
+FRAME_RANGE_ITEMS = [
+    ("ACTION", "Whole Action", "Every keyed frame of the action"),
+    ("SCENE", "Scene Range", "The scene's start to end frame"),
+    ("PREVIEW", "Preview Range", "The scene's preview range (falls back to the scene range when off)"),
+]
+
+INTERVAL_STATE_ITEMS = [
+    ("PENDING", "Pending", "Not reviewed yet"),
+    ("ACCEPTED", "Accepted", "Will be corrected by Refine Twist"),
+    ("IGNORED", "Ignored", "Will be left as it is"),
+]
+
+THRESHOLD_DESCRIPTION = (
+    "Smallest counter-rotation speed between parent and child that is flagged, in degrees "
+    "per second, so it means the same at any frame rate: 120°/s is 1° between frames at "
+    "120 fps and 4° at 30 fps"
+)
+
+
+def estimator_key(enum_value: str) -> str:
+    """The engine's estimator name for a UI enum value."""
+    return enum_value.lower()
+
+
+class TwistRefinerSettings(bpy.types.PropertyGroup):
+    """Per-scene tool settings shown in the panel and used as operator defaults."""
+
+    threshold: FloatProperty(
+        name="Threshold",
+        description=THRESHOLD_DESCRIPTION,
+        default=engine.DEFAULT_THRESHOLD,
+        min=1.0,
+        soft_max=1000.0,
+        precision=0,
+    )
+    estimator: EnumProperty(name="Estimator", items=ESTIMATOR_ITEMS, default="KINEMATIC")
+    frame_range: EnumProperty(name="Frame Range", items=FRAME_RANGE_ITEMS, default="ACTION")
+    max_interval: FloatProperty(
+        name="Longest Interval",
+        description="A twist offset that does not return within this many seconds is flagged but not corrected",
+        default=engine.DEFAULT_MAX_INTERVAL,
+        min=0.05,
+        soft_max=30.0,
+        unit="TIME_ABSOLUTE",
+    )
+    use_markers: BoolProperty(
+        name="Timeline Markers",
+        description="Add a timeline marker at the start of each flagged interval",
+        default=False,
+    )
+
+
+class TwistChain(bpy.types.PropertyGroup):
+    """One chain of a rig: parent twist checked against its child."""
+
+    enabled: BoolProperty(name="Enabled", default=True)
+    parent: StringProperty(name="Parent", description="Bone whose twist is corrected")
+    child: StringProperty(name="Child", description="Bone that keeps its global orientation")
+    grandchild: StringProperty(name="Grandchild", description="Bone after the child (used by the Paper estimator)")
+
+
+class TwistChainSet(bpy.types.PropertyGroup):
+    """The chains stored with an armature; empty and not initialized means automatic."""
+
+    chains: CollectionProperty(type=TwistChain)
+    active_index: IntProperty(name="Active Chain", default=0)
+    initialized: BoolProperty(
+        name="Initialized",
+        description="The chain list was filled (automatically or by hand) and is used as is",
+        default=False,
+    )
+
+
+class TwistInterval(bpy.types.PropertyGroup):
+    """One flagged interval of the last detect or refine run."""
+
+    bone: StringProperty(name="Bone", description="Parent bone of the chain")
+    child: StringProperty(name="Child", description="Child bone of the chain")
+    frame_start: IntProperty(name="First Frame")
+    frame_end: IntProperty(name="Last Frame")
+    peak: FloatProperty(name="Peak Offset", description="Largest twist offset in the interval, degrees")
+    confidence: FloatProperty(name="Confidence", min=0.0, max=1.0, subtype="FACTOR")
+    state: EnumProperty(name="Review", items=INTERVAL_STATE_ITEMS, default="PENDING")
+    applied: BoolProperty(name="Corrected", description="This interval was corrected in the action")
+
+
+class TwistResults(bpy.types.PropertyGroup):
+    """Results of the last run on this action."""
+
+    intervals: CollectionProperty(type=TwistInterval)
+    active_index: IntProperty(name="Active Interval", default=-1)
+    summary: StringProperty(name="Summary", description="What the last run did")
+    estimator: StringProperty(name="Estimator")
+    threshold: FloatProperty(name="Threshold")
+    detect_only: BoolProperty(name="Detect Only", description="The last run only flagged, changing nothing")
+
+
+_classes = (TwistRefinerSettings, TwistChain, TwistChainSet, TwistInterval, TwistResults)
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(_classes)
+
+
+def register() -> None:
+    _register_classes()
+    bpy.types.Scene.twist_refiner = PointerProperty(type=TwistRefinerSettings)
+    bpy.types.Armature.twist_refiner_chains = PointerProperty(type=TwistChainSet)
+    bpy.types.Action.twist_refiner_results = PointerProperty(type=TwistResults)
+
+
+def unregister() -> None:
+    del bpy.types.Action.twist_refiner_results
+    del bpy.types.Armature.twist_refiner_chains
+    del bpy.types.Scene.twist_refiner
+    _unregister_classes()
