@@ -1,0 +1,247 @@
+"""The twist-error engine: detection, correction, both estimators, edge cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from twist_refiner.core import engine, metrics, synthetic
+from twist_refiner.core import quaternion as Q
+from twist_refiner.core.chains import Chain
+
+AXIS = np.array([0.0, 1.0, 0.0])
+REST = Q.from_axis_angle([0.0, 0.0, 1.0], np.radians(10.0))  # child rest slightly off the parent's
+GEOMETRY = engine.ChainGeometry(AXIS, REST, np.array([0.0, 1.0, 0.0]))
+
+
+def limb_motion(seconds: float, fps: float, seed: int = 0, twist_speed: float = 0.0, child_twist: float = 0.0):
+    """A smooth arm-like motion: parent swings and twists, child bends like an elbow.
+
+    twist_speed adds a steady intended parent twist (degrees per second); child_twist adds
+    a natural child twist about its own axis (peak degrees).
+    """
+    rng = np.random.default_rng(seed)
+    n = int(round(seconds * fps))
+    t = np.arange(n) / fps
+    swing = synthetic.smooth_noise(n, fps, rng, 60.0)
+    swing_dir = np.stack((np.cos(0.3 * t), np.zeros(n), np.sin(0.3 * t)), axis=1)
+    twist = synthetic.smooth_noise(n, fps, rng, 40.0) + np.radians(twist_speed) * t
+    parent = Q.multiply(Q.from_axis_angle(swing_dir, swing), Q.from_axis_angle(AXIS, twist))
+    bend = np.abs(synthetic.smooth_noise(n, fps, rng, 70.0)) + np.radians(5.0)
+    child = Q.from_axis_angle([1.0, 0.0, 0.0], bend)
+    if child_twist:
+        child = Q.multiply(child, Q.from_axis_angle(AXIS, synthetic.smooth_noise(n, fps, rng, child_twist)))
+    return parent, child
+
+
+def inject(parent, child, intervals):
+    """intervals: (first, last, degrees)."""
+    offset = np.zeros(len(parent))
+    for first, last, deg in intervals:
+        offset[first : last + 1] = np.radians(deg)
+    return engine.add_twist(parent, child, GEOMETRY, offset)
+
+
+def child_global(parent, child, geometry=GEOMETRY):
+    return Q.multiply(Q.multiply(parent, geometry.child_rest), child)
+
+
+def refine(parent, child, fps=120.0, **kw):
+    settings_kw = {k: kw.pop(k) for k in ("estimator", "threshold", "max_interval") if k in kw}
+    return engine.refine_chain(parent, child, GEOMETRY, fps=fps, settings=engine.RefineSettings(**settings_kw), **kw)
+
+
+unit = st.tuples(*[st.floats(-1, 1, allow_nan=False)] * 4).filter(lambda v: np.linalg.norm(v) > 1e-3)
+
+
+@settings(max_examples=50)
+@given(st.lists(unit, min_size=5, max_size=5), st.lists(unit, min_size=5, max_size=5), unit, st.lists(st.floats(-4, 4), min_size=5, max_size=5))
+def test_add_twist_keeps_the_child_global_orientation(ps, cs, rest, offsets):
+    geom = engine.ChainGeometry(Q.normalize_vector(np.array(rest[1:]) + [0, 1e-3, 0]), Q.normalize(np.array(rest)))
+    p, c = Q.normalize(np.array(ps)), Q.normalize(np.array(cs))
+    p2, c2 = engine.add_twist(p, c, geom, np.array(offsets))
+    assert np.all(np.degrees(Q.angle_between(child_global(p2, c2, geom), child_global(p, c, geom))) < 1e-6)
+    # and the parent changed by a pure twist of exactly the offset
+    np.testing.assert_allclose(np.abs(Q.wrap(Q.twist_angle(Q.multiply(Q.conjugate(p), p2), geom.axis) - offsets)), 0, atol=1e-9)
+
+
+@pytest.mark.parametrize("estimator", engine.ESTIMATORS)
+def test_correction_preserves_child_global_orientation(estimator):
+    parent, child = limb_motion(4.0, 120.0)
+    bad_p, bad_c = inject(parent, child, [(100, 110, 60.0), (300, 302, -120.0)])
+    result = refine(bad_p, bad_c, estimator=estimator)
+    err = np.degrees(Q.angle_between(child_global(result.parent, result.child), child_global(bad_p, bad_c)))
+    assert err.max() < 1e-6
+
+
+@pytest.mark.parametrize("fps", [30.0, 60.0, 120.0])
+@pytest.mark.parametrize("seed", range(4))
+def test_injected_errors_are_recovered(fps, seed):
+    parent, child = limb_motion(5.0, fps, seed)
+    n = len(parent)
+    rng = np.random.default_rng(seed)
+    picks = synthetic.draw_intervals(n, rng, (3, 3), (1, max(2, int(fps / 6))), 2)
+    intervals = [(f, l, float(rng.choice([-1, 1]) * rng.uniform(20, 175))) for f, l in picks]
+    bad_p, bad_c = inject(parent, child, intervals)
+    result = refine(bad_p, bad_c, fps=fps)
+    err = metrics.error_degrees(result.parent, parent)
+    assert err.max() < 2.0, (intervals, result.intervals)
+    assert metrics.error_degrees(result.child, child).max() < 2.0
+    corrected = [iv for iv in result.intervals if iv.corrected]
+    assert [(iv.first, iv.last) for iv in corrected] == [(f, l) for f, l, _ in intervals]
+    for iv, (_, _, deg) in zip(corrected, intervals):
+        assert iv.peak == pytest.approx(deg, abs=2.0)
+        assert 0.0 < iv.confidence <= 1.0
+
+
+@pytest.mark.parametrize("degrees", [180.0, -180.0, 179.9, 5.0, -5.0])
+def test_extreme_and_small_offsets(degrees):
+    parent, child = limb_motion(3.0, 120.0, seed=7)
+    bad_p, bad_c = inject(parent, child, [(150, 160, degrees)])
+    result = refine(bad_p, bad_c)
+    assert metrics.error_degrees(result.parent, parent).max() < 1.0
+
+
+def test_offset_across_the_wrap_point():
+    # The parent's own twist sits near 170°, so the erroneous twist crosses ±180°.
+    parent, child = limb_motion(3.0, 120.0, seed=3)
+    parent = Q.multiply(parent, Q.from_axis_angle(AXIS, np.radians(170.0)))
+    bad_p, bad_c = inject(parent, child, [(100, 119, 45.0)])
+    result = refine(bad_p, bad_c)
+    assert metrics.error_degrees(result.parent, parent).max() < 1.0
+
+
+@pytest.mark.parametrize("kind", ["plain", "fast_twist", "child_twist"])
+def test_clean_motion_is_left_alone(kind):
+    kw = {"plain": {}, "fast_twist": {"twist_speed": 720.0}, "child_twist": {"child_twist": 60.0}}[kind]
+    parent, child = limb_motion(6.0, 120.0, seed=11, **kw)
+    result = refine(parent, child)
+    assert metrics.error_degrees(result.parent, parent).max() < 0.5
+    assert not [iv for iv in result.intervals if iv.corrected]
+
+
+def test_refining_twice_changes_nothing_more():
+    parent, child = limb_motion(4.0, 120.0, seed=5)
+    once = refine(*inject(parent, child, [(200, 215, 90.0), (320, 320, -40.0)]))
+    twice = refine(once.parent, once.child)
+    assert metrics.error_degrees(twice.parent, once.parent).max() < 0.5
+    assert metrics.error_degrees(twice.child, once.child).max() < 0.5
+
+
+def test_tpose_first_frame_and_zero_frames_are_not_errors():
+    parent, child = limb_motion(3.0, 120.0, seed=2)
+    parent[0] = child[0] = Q.identity()  # the T-pose frame of a CMU clip
+    parent[1:4] = child[1:4] = Q.identity()  # all-zero frames as in 09_10
+    result = refine(parent, child)
+    assert np.array_equal(result.parent, Q.normalize(parent))
+    assert not [iv for iv in result.intervals if iv.corrected]
+
+
+def test_an_offset_that_never_returns_is_flagged_not_corrected():
+    parent, child = limb_motion(4.0, 120.0, seed=4)
+    bad_p, bad_c = inject(parent, child, [(200, len(parent) - 1, 70.0), (60, 70, -50.0)])
+    result = refine(bad_p, bad_c)
+    assert metrics.error_degrees(result.parent, parent)[60:71].max() < 1.0
+    # The open offset is left as it was, so the rest of the clip is not spoiled either way.
+    np.testing.assert_allclose(metrics.error_degrees(result.parent, bad_p)[72:], 0.0, atol=1e-9)
+    open_ones = [iv for iv in result.intervals if not iv.corrected]
+    assert [iv.first for iv in open_ones] == [200]
+    assert open_ones[0].peak == pytest.approx(70.0, abs=2.0)
+
+
+def test_longest_interval_setting():
+    parent, child = limb_motion(6.0, 120.0, seed=6)
+    bad_p, bad_c = inject(parent, child, [(100, 399, 80.0)])  # 2.5 s
+    assert not [iv for iv in refine(bad_p, bad_c, max_interval=2.0).intervals if iv.corrected]
+    assert metrics.error_degrees(refine(bad_p, bad_c, max_interval=3.0).parent, parent).max() < 1.0
+
+
+def test_keep_corrects_only_the_kept_intervals():
+    parent, child = limb_motion(4.0, 120.0, seed=8)
+    bad_p, bad_c = inject(parent, child, [(100, 110, 60.0), (300, 305, -90.0)])
+    result = refine(bad_p, bad_c, keep=[(295, 310)])
+    assert metrics.error_degrees(result.parent, parent)[300:306].max() < 1.0
+    np.testing.assert_allclose(metrics.error_degrees(result.parent, bad_p)[:200], 0.0, atol=1e-9)
+    assert [(iv.first, iv.corrected) for iv in result.intervals] == [(100, False), (300, True)]
+
+
+def test_threshold_is_a_speed():
+    # A 4° counter-twist: 480°/s at 120 fps but 120°/s at 30 fps.
+    for fps, expect in ((120.0, True), (30.0, False)):
+        parent, child = limb_motion(4.0, fps, seed=9)
+        bad_p, bad_c = inject(parent, child, [(int(fps), int(fps * 1.1), 4.0)])
+        result = refine(bad_p, bad_c, fps=fps, threshold=300.0)
+        assert bool([iv for iv in result.intervals if iv.corrected]) is expect
+
+
+def test_paper_estimator_follows_eq13():
+    # Hand-made chain: the child is bent 90° so the azimuth is well defined.
+    n = 10
+    parent = Q.identity((n,))
+    child = np.repeat(Q.from_axis_angle([1.0, 0.0, 0.0], np.pi / 2)[None], n, axis=0)
+    geom = engine.ChainGeometry(AXIS, Q.identity(), np.array([0.0, 1.0, 0.0]))
+    offset = np.zeros(n)
+    offset[4:7] = np.radians(30.0)
+    bad_p, bad_c = engine.add_twist(parent, child, geom, offset)
+    d_parent, d_child = engine.paper_changes(bad_p, bad_c, geom)
+    np.testing.assert_allclose(np.degrees(d_parent)[[3, 6]], [30.0, -30.0], atol=1e-9)
+    np.testing.assert_allclose(np.degrees(d_child)[[3, 6]], [-30.0, 30.0], atol=1e-9)
+    result = engine.refine_chain(bad_p, bad_c, geom, fps=30.0, settings=engine.RefineSettings(estimator="paper"))
+    np.testing.assert_allclose(result.offset, np.degrees(offset), atol=1e-9)
+    assert [(iv.first, iv.last) for iv in result.intervals] == [(4, 6)]
+
+
+def test_paper_estimator_fails_near_collinear_where_kinematic_does_not():
+    # A nearly straight limb (child-grandchild 0.5° off the axis) with 0.1° of jitter:
+    # the azimuth of the grandchild vector swings wildly, the child's twist does not.
+    parent, _ = limb_motion(3.0, 120.0, seed=10)
+    jitter = np.random.default_rng(0).normal(0.0, np.radians(0.1), size=(len(parent), 3))
+    child = Q.multiply(Q.from_axis_angle([1.0, 0.0, 0.0], np.radians(0.5) * np.ones(len(parent))), Q.from_axis_angle(jitter, np.linalg.norm(jitter, axis=1)))
+    geom = engine.ChainGeometry(AXIS, Q.identity(), AXIS)
+    bad_p, bad_c = engine.add_twist(parent, child, geom, np.where((np.arange(len(parent)) >= 100) & (np.arange(len(parent)) < 120), np.radians(60.0), 0.0))
+    paper = engine.refine_chain(bad_p, bad_c, geom, fps=120.0, settings=engine.RefineSettings(estimator="paper"))
+    kinematic = engine.refine_chain(bad_p, bad_c, geom, fps=120.0)
+    assert metrics.error_degrees(paper.parent, parent).mean() > 5.0  # false jumps accumulate into drift
+    assert metrics.error_degrees(kinematic.parent, parent).max() < 1.0
+
+
+@pytest.mark.parametrize("n", [0, 1, 2])
+def test_one_or_two_frames_are_returned_unchanged(n):
+    parent, child = limb_motion(1.0, 120.0)
+    result = refine(parent[:n], child[:n])
+    assert result.parent.shape == (n, 4) and result.intervals == []
+    np.testing.assert_allclose(result.parent, Q.normalize(parent[:n]))
+
+
+def test_bad_input_raises_clear_errors():
+    parent, child = limb_motion(1.0, 120.0)
+    nan = parent.copy()
+    nan[7, 2] = np.nan
+    with pytest.raises(ValueError, match="NaN or infinite values .*sample 7"):
+        refine(nan, child)
+    with pytest.raises(ValueError, match="no twist axis"):
+        engine.refine_chain(parent, child, engine.ChainGeometry(np.zeros(3)), fps=120.0)
+    with pytest.raises(ValueError, match="unknown estimator"):
+        refine(parent, child, estimator="magic")
+    with pytest.raises(ValueError, match="same number of samples"):
+        refine(parent, child[:-1])
+    with pytest.raises(ValueError, match="frame rate"):
+        refine(parent, child, fps=0.0)
+
+
+def test_refine_chains_runs_root_first_and_keeps_other_bones():
+    shoulder, arm = limb_motion(3.0, 120.0, seed=1)
+    forearm = limb_motion(3.0, 120.0, seed=2)[1]
+    rotations = {"Shoulder": shoulder, "Arm": arm, "ForeArm": forearm, "Head": Q.identity((len(arm),))}
+    chains = [Chain("Shoulder", "Arm"), Chain("Arm", "ForeArm")]
+    geoms = {c: GEOMETRY for c in chains}
+    offset = np.zeros(len(arm))
+    offset[100:110] = np.radians(70.0)
+    bad = dict(rotations)
+    bad["Arm"], bad["ForeArm"] = engine.add_twist(arm, forearm, GEOMETRY, offset)
+    new, results = engine.refine_chains(bad, chains, geoms, fps=120.0)
+    assert metrics.error_degrees(new["Arm"], arm).max() < 1.0
+    assert new["Head"] is rotations["Head"]
+    assert [iv.first for iv in results[chains[1]].intervals if iv.corrected] == [100]

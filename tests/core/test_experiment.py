@@ -1,0 +1,107 @@
+"""Synthetic errors, metrics, and the paper's experiment on the CMU clips (the accuracy goals)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from twist_refiner.core import engine, experiment, metrics, synthetic
+from twist_refiner.core import quaternion as Q
+from twist_refiner.core.chains import Chain
+
+ARM = [Chain("LeftShoulder", "LeftArm"), Chain("LeftArm", "LeftForeArm"), Chain("LeftForeArm", "LeftHand")]
+LEGS = [Chain("LeftUpLeg", "LeftLeg"), Chain("RightUpLeg", "RightLeg")]
+
+
+def test_targets_are_never_chained():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        a, b = synthetic.pick_targets(ARM + LEGS, 2, rng)
+        assert not synthetic.chained(a, b)
+    with pytest.raises(ValueError):
+        synthetic.pick_targets(ARM, 3, rng)
+
+
+def test_intervals_follow_the_protocol():
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        spans = synthetic.draw_intervals(300, rng, (2, 5), (1, 20), 2)
+        assert 2 <= len(spans) <= 5
+        for (f, l), nxt in zip(spans, spans[1:] + [(10**9, 0)]):
+            assert 2 <= f <= l < 298 and 1 <= l - f + 1 <= 20 and nxt[0] > l + 1
+
+
+def test_injection_is_seeded_and_compensates_the_child():
+    n = 200
+    rot = {b: Q.normalize(np.random.default_rng(i).normal(size=(n, 4))) for i, b in enumerate(["LeftUpLeg", "LeftLeg", "RightUpLeg", "RightLeg"])}
+    geoms = {c: engine.ChainGeometry(np.array([0.0, -1.0, 0.0])) for c in LEGS}
+    a, errs_a = synthetic.inject_level_shifts(rot, LEGS, geoms, np.random.default_rng(5))
+    b, errs_b = synthetic.inject_level_shifts(rot, LEGS, geoms, np.random.default_rng(5))
+    assert errs_a == errs_b and all(np.array_equal(a[k], b[k]) for k in a)
+    for err in errs_a:
+        assert 5.0 <= abs(err.offset) <= 180.0
+        span = slice(err.first, err.last + 1)
+        before = Q.multiply(rot[err.chain.parent], rot[err.chain.child])[span]
+        after = Q.multiply(a[err.chain.parent], a[err.chain.child])[span]
+        assert metrics.error_degrees(before, after).max() < 1e-6
+        np.testing.assert_allclose(metrics.error_degrees(a[err.chain.parent], rot[err.chain.parent])[span], abs(err.offset), atol=1e-6)
+    masks = synthetic.error_masks(errs_a, n)
+    assert sum(m.sum() for m in masks.values()) == 2 * sum(e.last - e.first + 1 for e in errs_a)
+
+
+def test_metrics_definitions():
+    stats = metrics.ErrorStats()
+    stats.add(np.array([100.0, 100.0, 10.0, 50.0]), np.array([0.0, 20.0, 3.0, 50.0]))
+    s = stats.summary()
+    assert s["frames"] == 4 and s["refined"] == 2  # 20/100 is an 80% drop; 3/10 is not
+    assert s["fsr"] == pytest.approx(50.0)
+    assert s["mae_before"] == pytest.approx(65.0) and s["mae_after"] == pytest.approx(18.25)
+    assert s["rmse_after"] == pytest.approx(np.sqrt((400 + 9 + 2500) / 4))
+    assert s["rer"] == pytest.approx(100 * 18.25 / 65.0)
+    change = metrics.ChangeStats()
+    change.add(np.array([0.0, 0.1, 0.7]))
+    assert change.summary()["over_0_5"] == 1 and change.summary()["max"] == pytest.approx(0.7)
+
+
+@pytest.fixture(scope="module")
+def cmu_paths(cmu_dir):
+    paths = sorted(cmu_dir.glob("*.bvh"))
+    if not paths:
+        pytest.skip(f"the CMU clips are not at {cmu_dir}")
+    return paths
+
+
+@pytest.mark.cmu
+def test_cmu_chains_are_the_papers_targets(cmu_paths):
+    from twist_refiner.core import bvh
+
+    skel = experiment.bvh_skeleton(bvh.read(cmu_paths[0]))
+    assert {experiment.joint_type(c.parent) for c in skel.chains} == {"Shoulder", "Arm", "ForeArm", "UpLeg", "Leg"}
+    assert len(skel.chains) == 10
+
+
+@pytest.mark.cmu
+def test_default_estimator_meets_the_accuracy_goals_on_cmu(cmu_paths):
+    result = experiment.run(cmu_paths, estimators=("kinematic",), protocols=("plain", "natural"), seeds=(0,))
+    plain, natural = result["plain"]["kinematic"], result["natural"]["kinematic"]
+    s = plain.overall.summary()
+    assert s["fsr"] >= 99.5 and s["mae_after"] <= 1.0 and s["rmse_after"] <= 5.0, s
+    for joint, stats in plain.joints.items():
+        assert stats.summary()["fsr"] >= 99.0, (joint, stats.summary())
+    assert plain.clean.summary()["max"] <= 0.5
+    collateral = plain.collateral.summary()
+    assert collateral["p99"] <= 0.5 and collateral["max"] <= 5.0, collateral
+    assert natural.overall.summary()["fsr"] >= 97.0
+    assert natural.clean.summary()["max"] <= 0.5
+
+
+@pytest.mark.cmu
+def test_paper_estimator_reproduces_the_published_method(cmu_paths):
+    # With the T-pose frame the conversion adds taken out, the faithful Eq. 13 lands near
+    # the published FSR 94.81% and MAE 8.91°; with it left in, the T-pose jump is taken
+    # for an error and its offset is carried through the clip.
+    trimmed = experiment.run(cmu_paths, estimators=("paper",), protocols=("plain",), drop_first=1)["plain"]["paper"]
+    s = trimmed.overall.summary()
+    assert 90.0 <= s["fsr"] <= 99.0 and s["mae_after"] <= 10.0, s
+    full = experiment.run(cmu_paths[:20], estimators=("paper",), protocols=("plain",))["plain"]["paper"]
+    assert full.clean.summary()["max"] > 10.0

@@ -1,0 +1,191 @@
+"""The paper's experiment (§4): synthetic level-shift errors on BVH clips, refined and scored.
+
+Runs on BVH files without Blender, through the same `engine.refine_chains` the add-on
+uses. Two protocols: `plain` (the paper's), and `natural` (the clip first gets natural
+child twist and rotation jitter, as full 3-DOF solver output has, before errors are
+injected). Per joint type it gathers FSR, MAE, RMSE and RER, and the change made to
+frames without error and to clean clips.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import bvh as bvh_io
+from . import engine, metrics, synthetic
+from . import quaternion as Q
+from .chains import Chain, detect_chains
+
+PROTOCOLS = ("plain", "natural")
+
+PAPER_TABLE = {
+    "frames": 335004,
+    "refined": 317611,
+    "fsr": 94.81,
+    "mae_before": 124.61,
+    "mae_after": 8.91,
+    "rmse_before": 160.28,
+    "rmse_after": 39.96,
+    "removed": 92.85,
+}
+"""Published Table 1 (the paper's whole CMU release, 2,548 files)."""
+
+PAPER_JOINTS = {
+    "Shoulder": "FSR > 98%, RER ~1-2%",
+    "Arm": "FSR ~92-96%",
+    "ForeArm": "FSR > 98%, RER ~1-2%",
+    "UpLeg": "FSR ~80%, RER > 20%",
+    "Leg": "FSR > 98%, RER ~1-2%",
+}
+"""Published per-joint figures (Table 2 and Fig. 6, as stated in the text)."""
+
+
+@dataclass
+class Skeleton:
+    """What the experiment needs of a BVH clip: chains, their geometry, local rotations."""
+
+    chains: list[Chain]
+    geometries: dict[Chain, engine.ChainGeometry]
+    rotations: dict[str, np.ndarray]
+    fps: float
+
+
+def joint_type(name: str) -> str:
+    """'LeftUpLeg' -> 'UpLeg': the joint type the paper reports per."""
+    for side in ("Left", "Right"):
+        if name.startswith(side):
+            return name[len(side) :]
+    return name
+
+
+def bvh_skeleton(clip: bvh_io.BVH) -> Skeleton:
+    """Chains found from the joint names, with rest geometry from the offsets.
+
+    BVH joints have no rest rotation, so the child's rest orientation is the identity and
+    the twist axis is the child's offset. Where the child branches (the hand) or the
+    grandchild starts at the child, the child frame's Z axis stands in for the
+    child-grandchild vector, as in the paper.
+    """
+    heads: list[np.ndarray] = []
+    records = []
+    for joint in clip.joints:
+        head = joint.offset + (heads[joint.parent] if joint.parent >= 0 else 0.0)
+        heads.append(head)
+        records.append((joint.name, clip.joints[joint.parent].name if joint.parent >= 0 else None, head))
+    chains = list(detect_chains(records))
+    geometries = {}
+    for chain in chains:
+        child_index = clip.index(chain.child)
+        child = clip.joints[child_index]
+        grand = np.zeros(3)
+        if chain.grandchild is not None and len(clip.children(child_index)) == 1:
+            grand = heads[clip.index(chain.grandchild)] - heads[child_index]
+        grand_dir = grand if np.linalg.norm(grand) > 1e-9 else np.array([0.0, 0.0, 1.0])
+        geometries[chain] = engine.ChainGeometry(
+            Q.normalize_vector(child.offset), Q.identity(), Q.normalize_vector(grand_dir)
+        )
+    bones = sorted({b for c in chains for b in (c.parent, c.child)})
+    rotations = {b: clip.local_rotations(clip.index(b)) for b in bones}
+    return Skeleton(chains, geometries, rotations, clip.fps)
+
+
+@dataclass
+class Tally:
+    """Accumulated figures for one estimator under one protocol."""
+
+    overall: metrics.ErrorStats = field(default_factory=metrics.ErrorStats)
+    joints: dict[str, metrics.ErrorStats] = field(default_factory=dict)
+    collateral: metrics.ChangeStats = field(default_factory=metrics.ChangeStats)
+    clean: metrics.ChangeStats = field(default_factory=metrics.ChangeStats)
+    seconds: float = 0.0
+    chain_frames: int = 0
+
+    def throughput(self) -> float:
+        """Chain-frames per second through refine_chains."""
+        return self.chain_frames / self.seconds if self.seconds > 0 else float("nan")
+
+
+def _child_axes(skel: Skeleton) -> dict[Chain, np.ndarray]:
+    """Each chain child's own bone axis, in its frame, for natural twist."""
+    axes = {}
+    for chain, geom in skel.geometries.items():
+        own = geom.grandchild_dir if chain.grandchild is not None else geom.axis_in_child
+        axes[chain] = own
+    return axes
+
+
+def _timed_refine(tally: Tally, skel: Skeleton, rotations, settings):
+    start = time.perf_counter()
+    new, _ = engine.refine_chains(rotations, skel.chains, skel.geometries, fps=skel.fps, settings=settings)
+    tally.seconds += time.perf_counter() - start
+    tally.chain_frames += len(skel.chains) * next(iter(rotations.values())).shape[0]
+    return new
+
+
+def score_clip(
+    skel: Skeleton,
+    rng: np.random.Generator,
+    tallies: dict[str, Tally],
+    *,
+    protocol: str = "plain",
+    threshold: float = engine.DEFAULT_THRESHOLD,
+) -> None:
+    """Inject errors into one clip, refine it with each estimator in `tallies`, and score it."""
+    truth = skel.rotations
+    if protocol == "natural":
+        truth = synthetic.add_natural_motion(truth, skel.chains, _child_axes(skel), skel.fps, rng)
+    elif protocol != "plain":
+        raise ValueError(f"unknown protocol {protocol!r}")
+    corrupted, errors = synthetic.inject_level_shifts(truth, skel.chains, skel.geometries, rng)
+    samples = next(iter(truth.values())).shape[0]
+    masks = synthetic.error_masks(errors, samples)
+    for estimator, tally in tallies.items():
+        settings = engine.RefineSettings(threshold=threshold, estimator=estimator)
+        refined = _timed_refine(tally, skel, corrupted, settings)
+        untouched = engine.refine_chains(truth, skel.chains, skel.geometries, fps=skel.fps, settings=settings)[0]
+        for err in errors:
+            span = slice(err.first, err.last + 1)
+            bone = err.chain.parent
+            before = metrics.error_degrees(corrupted[bone][span], truth[bone][span])
+            after = metrics.error_degrees(refined[bone][span], truth[bone][span])
+            tally.overall.add(before, after)
+            tally.joints.setdefault(joint_type(bone), metrics.ErrorStats()).add(before, after)
+        for bone in truth:
+            clean_frames = ~masks.get(bone, np.zeros(samples, dtype=bool))
+            tally.collateral.add(metrics.error_degrees(refined[bone], truth[bone])[clean_frames])
+            tally.clean.add(metrics.error_degrees(untouched[bone], truth[bone]))
+
+
+def run(
+    paths,
+    *,
+    estimators=engine.ESTIMATORS,
+    protocols=PROTOCOLS,
+    seeds=(0,),
+    threshold: float = engine.DEFAULT_THRESHOLD,
+    drop_first: int = 0,
+    progress=None,
+) -> dict[str, dict[str, Tally]]:
+    """protocol -> estimator -> Tally over every clip and seed. Unreadable clips raise.
+
+    drop_first: frames cut from the start of every clip before anything else (1 drops
+    the T-pose frame that Hahne's CMU release adds).
+    """
+    results = {p: {e: Tally() for e in estimators} for p in protocols}
+    skeletons = []
+    for path in paths:
+        skel = bvh_skeleton(bvh_io.read(path))
+        skel.rotations = {bone: q[drop_first:] for bone, q in skel.rotations.items()}
+        skeletons.append(skel)
+        if progress:
+            progress(f"read {path}")
+    for protocol in protocols:
+        for seed in seeds:
+            # One stream per protocol and seed: every estimator sees the same errors.
+            rng = np.random.default_rng(seed)
+            for skel in skeletons:
+                score_clip(skel, rng, results[protocol], protocol=protocol, threshold=threshold)
+    return results
