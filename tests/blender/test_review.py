@@ -1,0 +1,188 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The animator's review, driven through the operators: detect, jump, accept/ignore, refine, clear."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from twist_refiner import action_data, anim_io, rig  # noqa: E402
+from twist_refiner.core import engine  # noqa: E402
+from twist_refiner.core import quaternion as Q  # noqa: E402
+from twist_refiner.core.chains import Chain  # noqa: E402
+
+ARM = Chain("LeftArm", "LeftForeArm", "LeftHand")
+LEG = Chain("RightUpLeg", "RightLeg", "RightFoot")
+INJECTED = {ARM: (30, 45, 60.0), LEG: (70, 80, -45.0)}
+"""chain -> (first frame, last frame, degrees) of the twist error put into the clip."""
+
+
+def bone_rotations(obj, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(frames, (T, 4) quaternions) of a bone's rotation keys."""
+    keys = action_data.read_bone(anim_io.channels_for(obj), obj.pose.bones[name], None)
+    return keys.frames, keys.quaternions()
+
+
+def inject(obj, chain: Chain, first: int, last: int, degrees: float) -> None:
+    """Twist the parent over frames first..last and counter-rotate the child (the paper's error)."""
+    channels = anim_io.channels_for(obj)
+    pk = action_data.read_bone(channels, obj.pose.bones[chain.parent], None)
+    ck = action_data.read_bone(channels, obj.pose.bones[chain.child], None)
+    offset = np.where((pk.frames >= first) & (pk.frames <= last), np.radians(degrees), 0.0)
+    parent, child = engine.add_twist(pk.quaternions(), ck.quaternions(), rig.chain_geometry(obj.data, chain), offset)
+    action_data.apply_writes(channels, [action_data.plan_write(pk, parent), action_data.plan_write(ck, child)])
+
+
+def key_snapshot(obj) -> dict[tuple[str, int], np.ndarray]:
+    out = {}
+    for fc in anim_io.channels_for(obj).fcurves:
+        co = np.empty(len(fc.keyframe_points) * 2)
+        fc.keyframe_points.foreach_get("co", co)
+        out[(fc.data_path, fc.array_index)] = co
+    return out
+
+
+def intervals_of(obj, bone: str):
+    res = anim_io.assigned_action(obj)[0].twist_refiner_results
+    return [(i, iv) for i, iv in enumerate(res.intervals) if iv.bone == bone]
+
+
+def covers(iv, first: int, last: int) -> bool:
+    return iv.frame_start <= first + 1 and iv.frame_end >= last - 1
+
+
+@pytest.fixture
+def twisted(import_bvh, cmu_clip):
+    """CMU 09_03 (file frames 2-121, Euler as imported) with two injected twist errors.
+
+    Returns (object, clean rotations per chain bone)."""
+    obj = import_bvh(cmu_clip("09_03"), frames=(2, 121))
+    clean = {name: bone_rotations(obj, name)[1] for chain in INJECTED for name in (chain.parent, chain.child)}
+    for chain, (first, last, degrees) in INJECTED.items():
+        inject(obj, chain, first, last, degrees)
+    return obj, clean
+
+
+def error_degrees(obj, clean, name: str, first: int, last: int) -> float:
+    frames, q = bone_rotations(obj, name)
+    inside = (frames >= first) & (frames <= last)
+    return float(np.degrees(Q.angle_between(q[inside], clean[name][inside])).max())
+
+
+def test_detect_flags_the_errors_and_changes_nothing(twisted) -> None:
+    obj, _clean = twisted
+    before = key_snapshot(obj)
+    assert bpy.ops.anim.refine_twist(detect_only=True) == {"FINISHED"}
+    after = key_snapshot(obj)
+    assert before.keys() == after.keys() and all(np.array_equal(before[k], after[k]) for k in before)
+    res = anim_io.assigned_action(obj)[0].twist_refiner_results
+    assert res.detect_only and "nothing was changed" in res.summary
+    for chain, (first, last, degrees) in INJECTED.items():
+        hits = [iv for _i, iv in intervals_of(obj, chain.parent) if covers(iv, first, last)]
+        assert hits, f"{chain.parent} {first}-{last} not flagged: {[(iv.bone, iv.frame_start, iv.frame_end) for iv in res.intervals]}"
+        assert abs(abs(hits[0].peak) - abs(degrees)) < 5.0
+        assert not hits[0].applied and hits[0].state == "PENDING"
+
+
+def test_clicking_a_row_jumps_to_the_interval_and_selects_the_bone(twisted) -> None:
+    obj, _clean = twisted
+    bpy.ops.anim.refine_twist(detect_only=True)
+    index, iv = intervals_of(obj, LEG.parent)[0]
+    assert bpy.ops.anim.twist_interval_select(index=index) == {"FINISHED"}
+    res = anim_io.assigned_action(obj)[0].twist_refiner_results
+    assert bpy.context.scene.frame_current == iv.frame_start
+    assert res.active_index == index
+    assert obj.data.bones.active.name == LEG.parent
+    assert obj.mode == "POSE"
+    holder = obj.pose.bones if "select" in bpy.types.PoseBone.bl_rna.properties else obj.data.bones
+    assert [b.name for b in holder if b.select] == [LEG.parent]
+    with pytest.raises(RuntimeError, match="No interval"):
+        bpy.ops.anim.twist_interval_select(index=len(res.intervals))
+
+
+def test_refine_corrects_accepted_intervals_only(twisted) -> None:
+    obj, clean = twisted
+    bpy.ops.anim.refine_twist(detect_only=True)
+    arm_index = next(i for i, iv in intervals_of(obj, ARM.parent) if covers(iv, *INJECTED[ARM][:2]))
+    leg_index = next(i for i, iv in intervals_of(obj, LEG.parent) if covers(iv, *INJECTED[LEG][:2]))
+    assert bpy.ops.anim.twist_interval_review(index=arm_index, state="ACCEPTED") == {"FINISHED"}
+    assert bpy.ops.anim.twist_interval_review(index=leg_index, state="IGNORED") == {"FINISHED"}
+
+    leg_before = {n: bone_rotations(obj, n)[1] for n in (LEG.parent, LEG.child)}
+    assert bpy.ops.anim.refine_twist() == {"FINISHED"}
+
+    first, last, degrees = INJECTED[ARM]
+    assert error_degrees(obj, clean, ARM.parent, first, last) < 1.0  # the accepted error is removed
+    for name in (LEG.parent, LEG.child):  # the ignored one stays exactly as it was
+        assert np.array_equal(bone_rotations(obj, name)[1], leg_before[name])
+    assert error_degrees(obj, clean, LEG.parent, *INJECTED[LEG][:2]) > 40.0
+
+    arm_after = [iv for _i, iv in intervals_of(obj, ARM.parent) if covers(iv, first, last)]
+    leg_after = [iv for _i, iv in intervals_of(obj, LEG.parent) if covers(iv, *INJECTED[LEG][:2])]
+    assert arm_after[0].applied and arm_after[0].state == "ACCEPTED"
+    assert not leg_after[0].applied and leg_after[0].state == "IGNORED"
+    res = anim_io.assigned_action(obj)[0].twist_refiner_results
+    assert res.summary.startswith("Refined") and not res.detect_only
+
+
+def test_refine_without_review_corrects_everything(twisted) -> None:
+    obj, clean = twisted
+    bpy.ops.anim.refine_twist(detect_only=True)
+    assert bpy.ops.anim.refine_twist() == {"FINISHED"}
+    for chain, (first, last, _deg) in INJECTED.items():
+        assert error_degrees(obj, clean, chain.parent, first, last) < 1.0
+
+
+def test_accept_and_ignore_all(twisted) -> None:
+    obj, _clean = twisted
+    bpy.ops.anim.refine_twist(detect_only=True)
+    res = anim_io.assigned_action(obj)[0].twist_refiner_results
+    bpy.ops.anim.twist_interval_review(index=-1, state="IGNORED")
+    assert {iv.state for iv in res.intervals} == {"IGNORED"}
+    before = key_snapshot(obj)
+    bpy.ops.anim.refine_twist()  # everything ignored: nothing is corrected
+    assert all(np.array_equal(before[k], v) for k, v in key_snapshot(obj).items())
+    bpy.ops.anim.twist_interval_review(index=-1, state="PENDING")
+    assert {iv.state for iv in res.intervals} == {"PENDING"}
+
+
+def test_clear_removes_results_and_only_the_addons_markers(twisted) -> None:
+    obj, _clean = twisted
+    scene = bpy.context.scene
+    scene.twist_refiner.use_markers = True
+    scene.timeline_markers.new("Mine", frame=5)
+    bpy.ops.anim.refine_twist(detect_only=True)
+    action = anim_io.assigned_action(obj)[0]
+    starts = {iv.frame_start for iv in action.twist_refiner_results.intervals}
+    ours = [m for m in scene.timeline_markers if m.name.startswith("Twist ")]
+    assert ours and {m.frame for m in ours} == starts
+    assert bpy.ops.anim.twist_results_clear() == {"FINISHED"}
+    assert len(action.twist_refiner_results.intervals) == 0 and action.twist_refiner_results.summary == ""
+    assert [(m.name, m.frame) for m in scene.timeline_markers] == [("Mine", 5)]
+    for op in (bpy.ops.anim.twist_results_clear, bpy.ops.anim.twist_interval_review, bpy.ops.anim.twist_interval_select):
+        assert not op.poll()
+
+
+def test_results_and_review_survive_save_and_reload(twisted, tmp_path) -> None:
+    obj, _clean = twisted
+    bpy.ops.anim.refine_twist(detect_only=True)
+    bpy.ops.anim.twist_interval_review(index=0, state="ACCEPTED")
+    bpy.ops.anim.twist_interval_review(index=1, state="IGNORED")
+
+    def table(action):
+        res = action.twist_refiner_results
+        rows = [(iv.bone, iv.child, iv.frame_start, iv.frame_end, round(iv.peak, 4), round(iv.confidence, 4), iv.state, iv.applied)
+                for iv in res.intervals]
+        return rows, res.summary, res.detect_only, res.estimator
+
+    saved = table(anim_io.assigned_action(obj)[0])
+    name = obj.name
+    path = str(tmp_path / "review.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    obj = bpy.data.objects[name]  # references from before the load are stale
+    assert table(anim_io.assigned_action(obj)[0]) == saved
+    assert len(saved[0]) >= 2 and saved[0][0][6] == "ACCEPTED" and saved[0][1][6] == "IGNORED"

@@ -1,0 +1,95 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Editing an armature's chain set: add, remove, reset to automatic detection.
+
+The first edit stores the automatic chains, so the user edits what the panel showed.
+"""
+
+from __future__ import annotations
+
+import bpy
+
+from . import rig_chains
+
+
+def _poll_armature(cls, context: bpy.types.Context, *, needs_chains: bool = False) -> bool:
+    obj = context.active_object
+    message = None
+    if obj is None or obj.type != "ARMATURE":
+        message = "Select an armature"
+    elif obj.data.library is not None or obj.data.override_library is not None:
+        message = f'Armature "{obj.data.name}" is linked; its chains cannot be edited here'
+    elif needs_chains and not len(obj.data.twist_refiner_chains.chains):
+        message = "No stored chain to remove"
+    if message is not None and hasattr(cls, "poll_message_set"):
+        cls.poll_message_set(message)
+    return message is None
+
+
+class ANIM_OT_twist_chain_add(bpy.types.Operator):
+    """Add a chain, starting from the active bone, its child and grandchild"""
+
+    bl_idname = "anim.twist_chain_add"
+    bl_label = "Add Chain"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return _poll_armature(cls, context)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        armature = context.active_object.data
+        rig_chains.ensure_stored(armature)
+        chain_set = armature.twist_refiner_chains
+        item = chain_set.chains.add()
+        bone = armature.bones.active
+        if bone is not None:
+            item.parent = bone.name
+            if bone.children:
+                item.child = bone.children[0].name
+                if bone.children[0].children:
+                    item.grandchild = bone.children[0].children[0].name
+        chain_set.active_index = len(chain_set.chains) - 1
+        return {"FINISHED"}
+
+
+class ANIM_OT_twist_chain_remove(bpy.types.Operator):
+    """Remove the active chain from the list"""
+
+    bl_idname = "anim.twist_chain_remove"
+    bl_label = "Remove Chain"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return _poll_armature(cls, context, needs_chains=True)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        chain_set = context.active_object.data.twist_refiner_chains
+        index = chain_set.active_index
+        if not 0 <= index < len(chain_set.chains):
+            self.report({"ERROR"}, "No active chain to remove")
+            return {"CANCELLED"}
+        chain_set.chains.remove(index)
+        chain_set.active_index = min(index, len(chain_set.chains) - 1)
+        return {"FINISHED"}
+
+
+class ANIM_OT_twist_chains_reset(bpy.types.Operator):
+    """Replace the chain list with the chains detected from bone names and hierarchy"""
+
+    bl_idname = "anim.twist_chains_reset"
+    bl_label = "Reset Chains to Automatic"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return _poll_armature(cls, context)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        found = rig_chains.reset_chains(context.active_object.data)
+        self.report({"INFO"} if found.chains else {"WARNING"}, found.message)
+        return {"FINISHED"}
+
+
+_classes = (ANIM_OT_twist_chain_add, ANIM_OT_twist_chain_remove, ANIM_OT_twist_chains_reset)
+register, unregister = bpy.utils.register_classes_factory(_classes)

@@ -1,0 +1,359 @@
+"""Joint chains: which parent-child-grandchild bones the refiner works on.
+
+`detect_chains` finds the limb chains of a humanoid rig without Blender. Names are
+matched as normalized tokens rather than a list of literal bone names: a namespace
+(`mixamorig12:`) and known prefixes (`DEF-`, `CC_Base_`, `Bip01 `) are stripped, the side
+token is taken out (`Left`, `.L`, `_r`, `L_`, Daz `lShldr`), and what remains is mapped to
+a role (shoulder, upper_arm, forearm, hand, finger, thigh, shin, foot, toe). Where the
+names say nothing, mirrored limbs are found in the hierarchy instead.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Chain:
+    """A twist chain: the parent's twist is checked against the child's.
+
+    grandchild is only needed by the `paper` estimator; None means "use the child's
+    own bone axis".
+    """
+
+    parent: str
+    child: str
+    grandchild: str | None = None
+
+
+@dataclass(frozen=True)
+class ChainDetection:
+    """What detection found and how, with a sentence the UI can show as is.
+
+    method: 'names', 'hierarchy' or 'none'.
+    """
+
+    chains: list[Chain] = field(default_factory=list)
+    method: str = "none"
+    message: str = ""
+
+    def __iter__(self):
+        return iter(self.chains)
+
+    def __len__(self) -> int:
+        return len(self.chains)
+
+    def __getitem__(self, i: int) -> Chain:
+        return self.chains[i]
+
+
+BoneRecord = tuple[str, "str | None", Sequence[float]]
+"""(name, parent name or None, head position in armature space)."""
+
+SIDES = ("L", "R")
+
+ARM_ROLES = ("shoulder", "upper_arm", "forearm", "hand", "finger")
+LEG_ROLES = ("thigh", "shin", "foot", "toe")
+
+_ARM_TARGETS = ("shoulder", "upper_arm", "forearm")
+"""Arm roles whose twist is refined; legs refine thigh and shin (the paper's targets)."""
+_LEG_TARGETS = ("thigh", "shin")
+
+_ROLE_WORDS = {
+    "shoulder": {"shoulder", "clavicle", "clav", "collar"},
+    "upper_arm": {"arm", "upperarm", "uparm", "shldr", "shldrbend", "humerus"},
+    "forearm": {"forearm", "lowerarm", "loarm", "forearmbend"},
+    "hand": {"hand"},
+    "thigh": {"upleg", "upperleg", "thigh", "thighbend", "femur"},
+    "shin": {"leg", "lowerleg", "loleg", "shin", "calf"},
+    "foot": {"foot"},
+    "toe": {"toe", "toes", "toebase", "ball"},
+}
+_WORD_ROLE = {word: role for role, words in _ROLE_WORDS.items() for word in words}
+
+_FINGER_RANK = {"middle": 0, "mid": 0, "index": 1, "ring": 2, "pinky": 3, "pinkie": 3, "little": 3}
+"""Among the hand's nearest finger bones, the preferred grandchild: a middle finger lines up best."""
+_FINGER_WORDS = set(_FINGER_RANK) | {"thumb", "finger", "fingers", "carpal", "metacarpal", "palm"}
+
+_HELPER_WORDS = {"twist", "roll", "share", "twst"}
+"""Tokens of twist helper bones, which are never chain bones."""
+
+_PREFIX_RE = re.compile(r"^(?:(?P<rigify>def|org)[-_.]|cc_base_|bip0*\d+[ _])", re.IGNORECASE)
+_REJECT_PREFIX_RE = re.compile(r"^(?:mch|vis|wgt)[-_.]", re.IGNORECASE)
+_TOKEN_RE = re.compile(r"[A-Z]+(?=[A-Z][a-z])|[A-Z]?[a-z]+|[A-Z]+|\d+")
+_SIDE_WORDS = {"l": "L", "left": "L", "r": "R", "right": "R"}
+
+_CLOSE = 0.02
+"""Relative tolerance for "this point lies on that segment" in the hierarchy fallback."""
+_MIRROR = 0.05
+"""Tolerance, as a fraction of the rig's height, for two limbs being mirror images."""
+_MIN_LIMB = 0.15
+"""A limb's two long bones together must span this fraction of the rig's height."""
+
+
+@dataclass(frozen=True)
+class BoneName:
+    """What a bone name says: its family (namespace and Rigify layer), side and role."""
+
+    family: tuple[str, str]
+    side: str | None
+    role: str | None
+    finger_rank: int = 4
+    helper: bool = False
+
+
+def parse_name(name: str) -> BoneName:
+    """Split a bone name into family, side and role tokens."""
+    namespace, _, rest = name.rpartition(":")
+    rest = rest.rpartition("|")[2]
+    rigify = ""
+    if _REJECT_PREFIX_RE.match(rest):
+        return BoneName((namespace.lower(), "mch"), None, None)
+    match = _PREFIX_RE.match(rest)
+    if match:
+        rigify = (match.group("rigify") or "").upper()
+        rest = rest[match.end():]
+    tokens = _TOKEN_RE.findall(rest)
+    sides = {_SIDE_WORDS[t.lower()] for t in tokens if t.lower() in _SIDE_WORDS}
+    words = [t.lower() for t in tokens if t.lower() not in _SIDE_WORDS and not t.isdigit()]
+    family = (namespace.lower(), rigify)
+    side = sides.pop() if len(sides) == 1 else None
+    if _HELPER_WORDS.intersection(words):
+        return BoneName(family, side, None, helper=True)
+    role = _WORD_ROLE.get("".join(words))
+    finger_rank = 4
+    if role is None and _FINGER_WORDS.intersection(words):
+        role = "finger"
+        finger_rank = min((_FINGER_RANK.get(w, 4) for w in words), default=4)
+        finger_rank = 5 if "thumb" in words else finger_rank
+    return BoneName(family, side, role, finger_rank)
+
+
+class _Skeleton:
+    """Parent links, depths and heads of the input bones, by index."""
+
+    def __init__(self, bones: Sequence[BoneRecord]) -> None:
+        self.names = [str(b[0]) for b in bones]
+        self.index = {n: i for i, n in enumerate(self.names)}
+        self.parent = [self.index.get(b[1]) if b[1] is not None else None for b in bones]
+        self.heads = np.array([np.asarray(b[2], dtype=float) for b in bones]).reshape(-1, 3)
+        self.children: list[list[int]] = [[] for _ in self.names]
+        for i, p in enumerate(self.parent):
+            if p is not None:
+                self.children[p].append(i)
+        self.depth = [self._depth(i) for i in range(len(self.names))]
+        extent = np.ptp(self.heads, axis=0) if len(self.names) else np.zeros(3)
+        self.size = float(np.linalg.norm(extent))
+        self.height = float(extent[2]) if len(self.names) else 0.0
+
+    def _depth(self, i: int) -> int:
+        depth = 0
+        seen = {i}
+        while self.parent[i] is not None and self.parent[i] not in seen:
+            i = self.parent[i]
+            seen.add(i)
+            depth += 1
+        return depth
+
+    def is_descendant(self, i: int, ancestor: int) -> bool:
+        """True when `ancestor` is above `i` in the hierarchy."""
+        seen = set()
+        while self.parent[i] is not None and i not in seen:
+            seen.add(i)
+            i = self.parent[i]
+            if i == ancestor:
+                return True
+        return False
+
+    def distinct(self, a: int, b: int) -> bool:
+        """The two heads are apart, so the twist axis between them is defined."""
+        return float(np.linalg.norm(self.heads[b] - self.heads[a])) > 1e-4 * max(self.size, 1e-9)
+
+
+def _chains_from_roles(skel: _Skeleton, roles: dict[tuple[str, str], list[int]], ranks: dict[int, int]) -> list[Chain]:
+    """Resolve each role's bone per side, root-first, and link roles that descend from each other."""
+    chains: list[Chain] = []
+    for side in SIDES:
+        for limb_roles, targets in ((ARM_ROLES, _ARM_TARGETS), (LEG_ROLES, _LEG_TARGETS)):
+            picked: dict[str, int] = {}
+            above: int | None = None
+            for role in limb_roles:
+                candidates = roles.get((role, side), [])
+                if above is not None:
+                    below = [c for c in candidates if skel.is_descendant(c, above)]
+                    candidates = below or ([] if role == "finger" else candidates)
+                if not candidates:
+                    continue
+                best = min(candidates, key=lambda c: (skel.depth[c], ranks.get(c, 0), skel.names[c]))
+                picked[role] = best
+                above = best
+            if "hand" in picked and "finger" not in picked:
+                kids = skel.children[picked["hand"]]
+                if kids:
+                    picked["finger"] = max(kids, key=lambda c: _subtree_size(skel, c))
+            for k, role in enumerate(limb_roles[:-1]):
+                if role not in targets or role not in picked:
+                    continue
+                child_role = limb_roles[k + 1]
+                child = picked.get(child_role)
+                if child is None or not skel.is_descendant(child, picked[role]):
+                    continue
+                if not skel.distinct(picked[role], child):
+                    continue
+                grand = picked.get(limb_roles[k + 2]) if k + 2 < len(limb_roles) else None
+                if grand is not None and not skel.is_descendant(grand, child):
+                    grand = None
+                chains.append(
+                    Chain(skel.names[picked[role]], skel.names[child], skel.names[grand] if grand is not None else None)
+                )
+    return chains
+
+
+def _subtree_size(skel: _Skeleton, i: int) -> int:
+    return 1 + sum(_subtree_size(skel, c) for c in skel.children[i])
+
+
+def _detect_by_names(skel: _Skeleton) -> list[Chain]:
+    """The chains of the name family (namespace, Rigify layer) that explains the most chains."""
+    families: dict[tuple[str, str], dict[tuple[str, str], list[int]]] = {}
+    ranks: dict[int, int] = {}
+    for i, name in enumerate(skel.names):
+        parsed = parse_name(name)
+        if parsed.role is None or parsed.side is None:
+            continue
+        families.setdefault(parsed.family, {}).setdefault((parsed.role, parsed.side), []).append(i)
+        if parsed.role == "finger":
+            ranks[i] = parsed.finger_rank
+    preference = {"": 0, "DEF": 1, "ORG": 2}
+    best: list[Chain] = []
+    best_key: tuple[int, int] | None = None
+    for family, roles in families.items():
+        chains = _chains_from_roles(skel, roles, ranks)
+        key = (-len(chains), preference.get(family[1], 3))
+        if chains and (best_key is None or key < best_key):
+            best, best_key = chains, key
+    return best
+
+
+def _is_helper(skel: _Skeleton, i: int) -> bool:
+    """A twist helper: named so, or a leaf whose head lies inside the parent's segment."""
+    if parse_name(skel.names[i]).helper:
+        return True
+    p = skel.parent[i]
+    if p is None or skel.children[i]:
+        return False
+    for s in skel.children[p]:
+        if s == i or not skel.children[s]:
+            continue
+        seg = skel.heads[s] - skel.heads[p]
+        length = float(np.linalg.norm(seg))
+        if length <= 1e-9:
+            continue
+        rel = skel.heads[i] - skel.heads[p]
+        t = float(rel @ seg) / length**2
+        off = float(np.linalg.norm(rel - t * seg))
+        if _CLOSE < t < 1.0 - _CLOSE and off < _CLOSE * length:
+            return True
+    return False
+
+
+def _kept_children(skel: _Skeleton, keep: list[bool]) -> list[list[int]]:
+    """Children after removing helpers, a removed bone's children going to its parent."""
+    out: list[list[int]] = [[] for _ in skel.names]
+    for i in range(len(skel.names)):
+        if not keep[i]:
+            continue
+        p = skel.parent[i]
+        while p is not None and not keep[p]:
+            p = skel.parent[p]
+        if p is not None:
+            out[p].append(i)
+    return out
+
+
+def _limb_paths(skel: _Skeleton, kids: list[list[int]]) -> list[list[int]]:
+    """Unbranched runs of 3+ bones that start at a child of a branching bone."""
+    paths = []
+    for b in range(len(skel.names)):
+        if len(kids[b]) < 2:
+            continue
+        for start in kids[b]:
+            path = [start]
+            while len(kids[path[-1]]) == 1:
+                path.append(kids[path[-1]][0])
+            if len(path) >= 3:
+                paths.append(path)
+    return paths
+
+
+def _detect_by_hierarchy(skel: _Skeleton) -> list[Chain]:
+    """Mirrored limbs off the spine: arms above the root, legs below, left at +X."""
+    keep = [not _is_helper(skel, i) for i in range(len(skel.names))]
+    kids = _kept_children(skel, keep)
+    roots = [i for i in range(len(skel.names)) if skel.parent[i] is None]
+    if not roots or skel.height <= 0.0:
+        return []
+    root = max(roots, key=lambda r: _subtree_size(skel, r))
+    tol = _MIRROR * skel.height
+    limbs = []
+    for path in _limb_paths(skel, kids):
+        heads = skel.heads[path]
+        seg = np.linalg.norm(np.diff(heads, axis=0), axis=1)
+        pair = seg[:-1] + seg[1:]
+        upper = int(np.argmax(pair))
+        if pair[upper] < _MIN_LIMB * skel.height or abs(heads[-1, 0]) < tol:
+            continue
+        limbs.append((path, upper))
+    found: list[tuple[tuple[int, int, str], list[Chain]]] = []
+    for path, upper in limbs:
+        end = skel.heads[path[-1]]
+        mirrored = [
+            p for p, _ in limbs
+            if p is not path and np.all(np.abs(skel.heads[p[-1]] * [-1.0, 1.0, 1.0] - end) < tol)
+        ]
+        if not mirrored:
+            continue
+        side = 0 if end[0] > 0 else 1
+        is_arm = float(np.mean(skel.heads[path, 2])) > skel.heads[root, 2]
+        first = upper - 1 if is_arm and upper >= 1 else upper
+        limb_chains = []
+        for k in range(first, min(upper + 2, len(path) - 1)):
+            parent, child = path[k], path[k + 1]
+            if k + 2 < len(path):
+                grand: int | None = path[k + 2]
+            else:
+                grand = max(kids[child], key=lambda c: _subtree_size(skel, c)) if kids[child] else None
+            if skel.distinct(parent, child):
+                limb_chains.append(
+                    Chain(skel.names[parent], skel.names[child], skel.names[grand] if grand is not None else None)
+                )
+        found.append(((side, 0 if is_arm else 1, skel.names[path[0]]), limb_chains))
+    return [chain for _key, limb_chains in sorted(found, key=lambda f: f[0]) for chain in limb_chains]
+
+
+def detect_chains(bones: Sequence[BoneRecord]) -> ChainDetection:
+    """The limb chains of a rig, root-first per limb so corrections cascade down it."""
+    if not bones:
+        return ChainDetection([], "none", "The armature has no bones.")
+    skel = _Skeleton(bones)
+    chains = _detect_by_names(skel)
+    if chains:
+        return ChainDetection(chains, "names", f"Found {len(chains)} chains from the bone names.")
+    chains = _detect_by_hierarchy(skel)
+    if chains:
+        return ChainDetection(
+            chains,
+            "hierarchy",
+            f"Found {len(chains)} chains from the bone hierarchy (the names are not a known rig's).",
+        )
+    return ChainDetection(
+        [],
+        "none",
+        "No limb chains found: the bone names match no known rig naming (CMU, Mixamo, Rigify, "
+        "Unreal, Character Creator, Daz, Biped, .L/.R) and the hierarchy has no mirrored limbs "
+        "of 3 or more bones. Add chains by hand.",
+    )

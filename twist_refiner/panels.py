@@ -1,0 +1,281 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The "Twist" sidebar tab, in the 3D Viewport, the Graph Editor and the Dope Sheet.
+
+One set of panel classes is written once (the mixins below) and subclassed for each editor,
+because Blender binds a panel class to one space type. `draw()` only reads: results come
+from what the last run stored on the action, chains from the armature (automatic detection
+is computed on the fly, never stored, while the list is automatic).
+"""
+
+from __future__ import annotations
+
+import textwrap
+
+import bpy
+import numpy as np
+from bpy.props import EnumProperty
+
+from . import anim_io, rig_chains
+
+EDITORS = (("VIEW3D", "VIEW_3D"), ("GRAPH", "GRAPH_EDITOR"), ("DOPESHEET", "DOPESHEET_EDITOR"))
+"""(class name prefix, space type) of the editors whose sidebar gets the tab."""
+
+STATE_ICONS = {"PENDING": "RADIOBUT_OFF", "ACCEPTED": "CHECKMARK", "IGNORED": "CANCEL"}
+
+
+def active_armature(context: bpy.types.Context) -> bpy.types.Object | None:
+    obj = context.active_object
+    return obj if obj is not None and obj.type == "ARMATURE" else None
+
+
+def active_action(context: bpy.types.Context) -> bpy.types.Action | None:
+    obj = active_armature(context)
+    return anim_io.assigned_action(obj)[0] if obj is not None else None
+
+
+def blocking_reason(context: bpy.types.Context) -> str | None:
+    """Why Detect / Refine Twist cannot run now, in words for the panel; None if they can."""
+    obj = active_armature(context)
+    if obj is None:
+        return "Select an armature"
+    if anim_io.assigned_action(obj)[0] is None:
+        return f'"{obj.name}" has no action'
+    if not rig_chains.chains_for_object(obj):
+        return "No joint chains: add or detect them under Chains"
+    return None
+
+
+def threshold_hint(scene: bpy.types.Scene) -> str:
+    """What the per-second threshold means between two frames at the scene's rate."""
+    fps = scene.render.fps / scene.render.fps_base
+    return f"= {scene.twist_refiner.threshold / fps:.2g}° per frame at {fps:.4g} fps"
+
+
+def wrapped_label(layout: bpy.types.UILayout, context: bpy.types.Context, text: str, icon: str = "NONE") -> None:
+    """A label broken into lines that fit the sidebar's width."""
+    width = context.region.width if context.region is not None else 300
+    scale = context.preferences.system.ui_scale or 1.0  # 0 when Blender runs without a display
+    chars = max(20, int(width / (7.0 * scale)))
+    col = layout.column(align=True)
+    for i, line in enumerate(textwrap.wrap(text, chars) or [""]):
+        col.label(text=line, icon=icon if i == 0 else "BLANK1" if icon != "NONE" else "NONE")
+
+
+class TWIST_UL_chains(bpy.types.UIList):
+    """The stored chains: enable checkbox and parent > child > grandchild."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0, flt_flag=0):
+        row = layout.row(align=True)
+        row.prop(item, "enabled", text="")
+        problem = rig_chains.chain_problem(data.id_data, item.parent, item.child, item.grandchild)
+        text = f"{item.parent or '?'} > {item.child or '?'}" + (f" > {item.grandchild}" if item.grandchild else "")
+        row.label(text=text, icon="ERROR" if problem else "BONE_DATA")
+
+
+class TWIST_UL_intervals(bpy.types.UIList):
+    """Flagged intervals: click the bone to jump there; accept or ignore on the right."""
+
+    sort_key: EnumProperty(
+        name="Sort By",
+        items=(
+            ("FRAME", "Frame", "Sort by first frame"),
+            ("PEAK", "Peak", "Largest offset first"),
+            ("CONFIDENCE", "Confidence", "Most certain first"),
+        ),
+        default="FRAME",
+    )
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0, flt_flag=0):
+        row = layout.row(align=True)
+        row.label(text="", icon="CHECKBOX_HLT" if item.applied else STATE_ICONS.get(item.state, "NONE"))
+        op = row.operator(
+            "anim.twist_interval_select", text=f"{item.bone}  {item.frame_start}-{item.frame_end}", emboss=False
+        )
+        op.index = index
+        sub = row.row(align=True)
+        sub.alignment = "RIGHT"
+        sub.label(text=f"{item.peak:+.0f}°  {item.confidence:.2f}")
+        for state, state_icon in (("ACCEPTED", "CHECKMARK"), ("IGNORED", "CANCEL")):
+            op = sub.operator("anim.twist_interval_review", text="", icon=state_icon, depress=item.state == state)
+            op.index = index
+            op.state = "PENDING" if item.state == state else state
+
+    def draw_filter(self, context, layout):
+        row = layout.row(align=True)
+        row.prop(self, "filter_name", text="")
+        row.prop(self, "use_filter_invert", text="", icon="ARROW_LEFTRIGHT")
+        row = layout.row(align=True)
+        row.prop(self, "sort_key", expand=True)
+        row.prop(self, "use_filter_sort_reverse", text="", icon="SORT_ASC")
+
+    def filter_items(self, context, data, propname):
+        """Name filter on the bone, and a stable sort by frame, |peak| or confidence (read in bulk)."""
+        items = getattr(data, propname)
+        flags = bpy.types.UI_UL_list.filter_items_by_name(self.filter_name, self.bitflag_filter_item, items, "bone")
+        n = len(items)
+        if n == 0:
+            return flags, []
+        attr = {"FRAME": "frame_start", "PEAK": "peak", "CONFIDENCE": "confidence"}[self.sort_key]
+        values = np.empty(n, dtype=np.int32 if attr == "frame_start" else np.float32)
+        items.foreach_get(attr, values)
+        key = values if attr == "frame_start" else -np.abs(values)
+        order = np.argsort(key, kind="stable")
+        new_order = np.empty(n, dtype=np.int64)
+        new_order[order] = np.arange(n)
+        return flags, new_order.tolist()
+
+
+class _TwistPanel:
+    bl_region_type = "UI"
+    bl_category = "Twist"
+
+
+class TwistMainPanel(_TwistPanel):
+    """Active armature and action, Detect / Refine Twist / Clear, and what the last run did."""
+
+    bl_label = "Twist Refiner"
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout = self.layout
+        obj = active_armature(context)
+        if obj is None:
+            layout.label(text="Select an armature to refine its action", icon="INFO")
+            return
+        action = anim_io.assigned_action(obj)[0]
+        col = layout.column(align=True)
+        col.label(text=obj.name, icon="ARMATURE_DATA")
+        col.label(text=action.name if action else "No action", icon="ACTION" if action else "ERROR")
+        reason = blocking_reason(context)
+        row = layout.row(align=True)
+        row.enabled = reason is None
+        row.operator("anim.refine_twist", text="Detect", icon="VIEWZOOM").detect_only = True
+        row.operator("anim.refine_twist", text="Refine Twist", icon="CHECKMARK").detect_only = False
+        clear = layout.row()
+        clear.enabled = action is not None and len(action.twist_refiner_results.intervals) > 0
+        clear.operator("anim.twist_results_clear", text="Clear", icon="X")
+        if reason is not None:
+            wrapped_label(layout, context, reason, icon="ERROR")
+        elif action is not None:
+            states = [iv.state for iv in action.twist_refiner_results.intervals]
+            accepted = states.count("ACCEPTED")
+            if accepted or states.count("IGNORED"):
+                wrapped_label(layout, context, f"Refine Twist corrects the {accepted} accepted interval(s) only", icon="INFO")
+
+
+class TwistSettingsPanel(_TwistPanel):
+    """Threshold (with its meaning at the scene's frame rate), estimator and range."""
+
+    bl_label = "Settings"
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        settings = context.scene.twist_refiner
+        col = layout.column()
+        col.prop(settings, "threshold", text="Threshold °/s")
+        col.label(text=threshold_hint(context.scene))
+        col.prop(settings, "estimator")
+        col.prop(settings, "frame_range")
+        col.prop(settings, "max_interval")
+        col.prop(settings, "use_markers")
+
+
+class TwistChainsPanel(_TwistPanel):
+    """The chains of the active armature: automatic until edited, then the stored list."""
+
+    bl_label = "Chains"
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return active_armature(context) is not None
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout = self.layout
+        armature = active_armature(context).data
+        chain_set = armature.twist_refiner_chains
+        if not chain_set.initialized:
+            found = rig_chains.detect(armature)
+            wrapped_label(layout, context, "Automatic: " + found.message, icon="AUTO" if found.chains else "ERROR")
+            col = layout.column(align=True)
+            for chain in found.chains:
+                col.label(text=f"{chain.parent} > {chain.child}", icon="BONE_DATA")
+            row = layout.row(align=True)
+            row.operator("anim.twist_chains_reset", text="Edit Chains", icon="GREASEPENCIL")
+            row.operator("anim.twist_chain_add", text="", icon="ADD")
+            return
+        row = layout.row()
+        row.template_list("TWIST_UL_chains", "", chain_set, "chains", chain_set, "active_index", rows=4)
+        col = row.column(align=True)
+        col.operator("anim.twist_chain_add", text="", icon="ADD")
+        col.operator("anim.twist_chain_remove", text="", icon="REMOVE")
+        col.separator()
+        col.operator("anim.twist_chains_reset", text="", icon="FILE_REFRESH")
+        if 0 <= chain_set.active_index < len(chain_set.chains):
+            item = chain_set.chains[chain_set.active_index]
+            box = layout.column(align=True)
+            box.prop_search(item, "parent", armature, "bones", text="Parent")
+            box.prop_search(item, "child", armature, "bones", text="Child")
+            box.prop_search(item, "grandchild", armature, "bones", text="Grandchild")
+        for problem in rig_chains.chain_problems(armature)[:3]:
+            wrapped_label(layout, context, problem, icon="ERROR")
+        if not len(chain_set.chains):
+            wrapped_label(layout, context, "No chains: add one, or reset to automatic detection", icon="INFO")
+
+
+class TwistResultsPanel(_TwistPanel):
+    """The stored intervals of the action's last run, for review."""
+
+    bl_label = "Results"
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return active_armature(context) is not None
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout = self.layout
+        action = active_action(context)
+        if action is None:
+            layout.label(text="No action", icon="INFO")
+            return
+        res = action.twist_refiner_results
+        if not len(res.intervals):
+            wrapped_label(layout, context, res.summary or "No results yet: press Detect", icon="INFO")
+            return
+        wrapped_label(layout, context, res.summary, icon="CHECKMARK" if not res.detect_only else "VIEWZOOM")
+        states = [iv.state for iv in res.intervals]
+        layout.label(
+            text=f"{states.count('PENDING')} pending, {states.count('ACCEPTED')} accepted, "
+            f"{states.count('IGNORED')} ignored"
+        )
+        layout.template_list("TWIST_UL_intervals", "", res, "intervals", res, "active_index", rows=6)
+        row = layout.row(align=True)
+        for state, text, icon in (("ACCEPTED", "Accept All", "CHECKMARK"), ("IGNORED", "Ignore All", "CANCEL"),
+                                  ("PENDING", "Reset", "LOOP_BACK")):
+            op = row.operator("anim.twist_interval_review", text=text, icon=icon)
+            op.index = -1
+            op.state = state
+
+
+PANELS = (("", TwistMainPanel), ("_settings", TwistSettingsPanel), ("_chains", TwistChainsPanel),
+          ("_results", TwistResultsPanel))
+"""(class name suffix, mixin): the first is the parent, the others its sub-panels."""
+
+
+def _editor_panels(prefix: str, space: str) -> list[type]:
+    """The panel classes of one editor, e.g. GRAPH_PT_twist_refiner and its sub-panels."""
+    parent_id = f"{prefix}_PT_twist_refiner"
+    classes = []
+    for suffix, mixin in PANELS:
+        name = parent_id + suffix
+        attrs = {"bl_idname": name, "bl_space_type": space, "__doc__": mixin.__doc__}
+        if suffix:
+            attrs["bl_parent_id"] = parent_id
+            attrs["bl_options"] = {"DEFAULT_CLOSED"} if suffix == "_settings" else set()
+        classes.append(type(name, (mixin, bpy.types.Panel), attrs))
+    return classes
+
+
+panel_classes = [cls for prefix, space in EDITORS for cls in _editor_panels(prefix, space)]
+_classes = (TWIST_UL_chains, TWIST_UL_intervals, *panel_classes)
+register, unregister = bpy.utils.register_classes_factory(_classes)

@@ -1,0 +1,131 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Review of flagged intervals: jump to one, accept or ignore it, clear the results.
+
+The results themselves (storage, markers) live in `results`; these operators only drive
+them the way the animator does from the panel's list.
+"""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import EnumProperty, IntProperty
+
+from . import anim_io, properties, results
+
+
+def _poll_results(cls, context: bpy.types.Context) -> bool:
+    """Shared poll: an armature whose action has stored results."""
+    obj = context.active_object
+    message = None
+    if obj is None or obj.type != "ARMATURE":
+        message = "Select an armature"
+    else:
+        action = anim_io.assigned_action(obj)[0]
+        if action is None:
+            message = f'"{obj.name}" has no action'
+        elif not len(action.twist_refiner_results.intervals):
+            message = "No results: run Detect first"
+    if message is not None and hasattr(cls, "poll_message_set"):
+        cls.poll_message_set(message)
+    return message is None
+
+
+def _results(context: bpy.types.Context) -> tuple[bpy.types.Object, bpy.types.Action]:
+    obj = context.active_object
+    return obj, anim_io.assigned_action(obj)[0]
+
+
+_SELECT_ON_POSE_BONE = "select" in bpy.types.PoseBone.bl_rna.properties
+"""5.0 keeps pose-mode selection and visibility on the pose bone, 4.x on the Bone."""
+
+
+def show_bone(obj: bpy.types.Object, name: str) -> bool:
+    """Select `name` alone, make it the active bone and unhide it; False if there is no such bone."""
+    bone = obj.data.bones.get(name)
+    if bone is None:
+        return False
+    selectable = obj.pose.bones if _SELECT_ON_POSE_BONE else obj.data.bones
+    selectable.foreach_set("select", [False] * len(selectable))
+    target = obj.pose.bones[name] if _SELECT_ON_POSE_BONE else bone
+    target.select = True
+    target.hide = False
+    bone.hide = False
+    if len(bone.collections) and not any(c.is_visible for c in bone.collections):
+        bone.collections[0].is_visible = True
+    obj.data.bones.active = bone
+    return True
+
+
+class ANIM_OT_twist_interval_select(bpy.types.Operator):
+    """Go to the interval's first frame and select its bone"""
+
+    bl_idname = "anim.twist_interval_select"
+    bl_label = "Go to Interval"
+    bl_options = {"REGISTER", "UNDO"}
+
+    index: IntProperty(name="Interval", description="Index in the stored results", default=0, min=0)
+
+    poll = classmethod(_poll_results)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        obj, action = _results(context)
+        res = action.twist_refiner_results
+        if self.index >= len(res.intervals):
+            self.report({"ERROR"}, f"No interval {self.index}: the results hold {len(res.intervals)}")
+            return {"CANCELLED"}
+        item = res.intervals[self.index]
+        res.active_index = self.index
+        context.scene.frame_set(item.frame_start)
+        if not show_bone(obj, item.bone):
+            self.report({"WARNING"}, f'"{obj.name}" has no bone "{item.bone}" any more')
+            return {"FINISHED"}
+        if obj.mode == "OBJECT" and context.view_layer.objects.active == obj:
+            bpy.ops.object.mode_set(mode="POSE")
+        return {"FINISHED"}
+
+
+class ANIM_OT_twist_interval_review(bpy.types.Operator):
+    """Accept (correct it), ignore (leave it) or reset the review of one interval or all"""
+
+    bl_idname = "anim.twist_interval_review"
+    bl_label = "Review Interval"
+    bl_options = {"REGISTER", "UNDO"}
+
+    index: IntProperty(name="Interval", description="Index in the stored results; -1 for all", default=-1, min=-1)
+    state: EnumProperty(name="State", items=properties.INTERVAL_STATE_ITEMS, default="ACCEPTED")
+
+    poll = classmethod(_poll_results)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        _obj, action = _results(context)
+        intervals = action.twist_refiner_results.intervals
+        if self.index >= len(intervals):
+            self.report({"ERROR"}, f"No interval {self.index}: the results hold {len(intervals)}")
+            return {"CANCELLED"}
+        targets = list(intervals) if self.index < 0 else [intervals[self.index]]
+        for item in targets:
+            item.state = self.state
+        label = {"ACCEPTED": "Accepted", "IGNORED": "Ignored", "PENDING": "Reset"}[self.state]
+        self.report({"INFO"}, f"{label} {len(targets)} interval" + ("" if len(targets) == 1 else "s"))
+        return {"FINISHED"}
+
+
+class ANIM_OT_twist_results_clear(bpy.types.Operator):
+    """Forget the flagged intervals of the action and remove the add-on's timeline markers"""
+
+    bl_idname = "anim.twist_results_clear"
+    bl_label = "Clear Twist Results"
+    bl_options = {"REGISTER", "UNDO"}
+
+    poll = classmethod(_poll_results)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        _obj, action = _results(context)
+        count = len(action.twist_refiner_results.intervals)
+        results.clear(action, context.scene)
+        self.report({"INFO"}, f"Cleared {count} interval" + ("" if count == 1 else "s"))
+        return {"FINISHED"}
+
+
+_classes = (ANIM_OT_twist_interval_select, ANIM_OT_twist_interval_review, ANIM_OT_twist_results_clear)
+register, unregister = bpy.utils.register_classes_factory(_classes)

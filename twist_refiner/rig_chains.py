@@ -1,0 +1,108 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The chains of an armature: the stored chain set, or automatic detection until one is stored.
+
+`Armature.twist_refiner_chains` starts empty and not initialized, which means "automatic":
+every caller then gets `detect_chains` on the rest skeleton, without anything being written
+(the panel calls this from `draw()`, where writing is not allowed). Resetting or editing the
+list stores it, and from then on the stored, enabled chains are used as they are.
+"""
+
+from __future__ import annotations
+
+import bpy
+import numpy as np
+
+from .core.chains import BoneRecord, Chain, ChainDetection, detect_chains
+
+
+def bone_records(armature: bpy.types.Armature) -> list[BoneRecord]:
+    """(name, parent, rest head in armature space) of every bone, heads read in bulk."""
+    bones = armature.bones
+    heads = np.empty(len(bones) * 3, dtype=np.float64)
+    bones.foreach_get("head_local", heads)
+    heads = heads.reshape(-1, 3)
+    return [(b.name, b.parent.name if b.parent else None, heads[i]) for i, b in enumerate(bones)]
+
+
+def detect(armature: bpy.types.Armature) -> ChainDetection:
+    """Automatic chains of the armature's rest skeleton (nothing is stored)."""
+    return detect_chains(bone_records(armature))
+
+
+def stored_chains(armature: bpy.types.Armature, *, enabled_only: bool = True) -> list[Chain]:
+    """The chains kept in the armature's chain set, in list order (= processing order)."""
+    return [
+        Chain(item.parent, item.child, item.grandchild or None)
+        for item in armature.twist_refiner_chains.chains
+        if item.enabled or not enabled_only
+    ]
+
+
+def chains_for_object(obj: bpy.types.Object) -> list[Chain]:
+    """The enabled chains of an armature object: stored ones, or automatic ones if none are stored.
+
+    Safe in `draw()`: automatic detection is computed, never written.
+    """
+    if obj is None or obj.type != "ARMATURE":
+        return []
+    armature = obj.data
+    if armature.twist_refiner_chains.initialized:
+        return stored_chains(armature)
+    return detect(armature).chains
+
+
+def fill(armature: bpy.types.Armature, chains: list[Chain]) -> None:
+    """Store `chains` as the armature's chain set, all enabled, and mark it initialized."""
+    chain_set = armature.twist_refiner_chains
+    chain_set.chains.clear()
+    for chain in chains:
+        item = chain_set.chains.add()
+        item.parent = chain.parent
+        item.child = chain.child
+        item.grandchild = chain.grandchild or ""
+    chain_set.active_index = 0 if chains else -1
+    chain_set.initialized = True
+
+
+def reset_chains(armature: bpy.types.Armature) -> ChainDetection:
+    """Replace the stored chain set with automatic detection; returns what detection said."""
+    found = detect(armature)
+    fill(armature, found.chains)
+    return found
+
+
+def ensure_stored(armature: bpy.types.Armature) -> None:
+    """Before the first edit: store the automatic chains, so editing starts from what was shown."""
+    if not armature.twist_refiner_chains.initialized:
+        reset_chains(armature)
+
+
+def chain_problem(armature: bpy.types.Armature, parent: str, child: str, grandchild: str = "") -> str | None:
+    """Why a chain cannot be refined on this armature, or None when it can."""
+    bones = armature.bones
+    if not parent or not child:
+        return "Chain needs a parent and a child bone"
+    missing = [name for name in (parent, child, grandchild) if name and name not in bones]
+    if missing:
+        return f'Armature "{armature.name}" has no bone named ' + ", ".join(f'"{n}"' for n in missing)
+    if parent == child:
+        return f'"{parent}" is both parent and child'
+    ancestor = bones[child].parent
+    while ancestor is not None and ancestor.name != parent:
+        ancestor = ancestor.parent
+    if ancestor is None:
+        return f'"{child}" is not below "{parent}" in the hierarchy'
+    return None
+
+
+def chain_problems(armature: bpy.types.Armature) -> list[str]:
+    """Problems of the stored, enabled chains (empty when the set is automatic or sound)."""
+    if not armature.twist_refiner_chains.initialized:
+        return []
+    problems = []
+    for item in armature.twist_refiner_chains.chains:
+        if item.enabled:
+            problem = chain_problem(armature, item.parent, item.child, item.grandchild)
+            if problem:
+                problems.append(problem)
+    return problems
