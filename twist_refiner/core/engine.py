@@ -124,19 +124,23 @@ def kinematic_changes(parent: np.ndarray, child: np.ndarray, geometry: ChainGeom
     counter: the error jump estimate, half the twist difference (Δe plus natural motion);
     common: the twist sum, unchanged by errors; other: the non-twist motion of the
     parent and of the child's global orientation, also unchanged by errors.
+
+    Several chains of equal length can go at once: parent and child (C, T, 4) with a
+    geometry whose axis is (C, 1, 3) and child_rest (C, 4); the results are then (C, T-1).
     """
     a = geometry.axis
-    step_p = Q.multiply(Q.conjugate(parent[:-1]), parent[1:])
+    step_p = Q.multiply(Q.conjugate(parent[..., :-1, :]), parent[..., 1:, :])
     in_parent = Q.conjugate_by(geometry.child_rest, child)
-    step_c = Q.multiply(in_parent[1:], Q.conjugate(in_parent[:-1]))
+    step_c = Q.multiply(in_parent[..., 1:, :], Q.conjugate(in_parent[..., :-1, :]))
     twist_p, swing_p = Q.twist_swing_angles(step_p, a)
     twist_c = Q.twist_angle(step_c, a)
     common = Q.wrap(twist_p + twist_c)
     counter = Q.wrap(twist_p - 0.5 * common)
-    composite = Q.multiply(parent, in_parent)
-    # Step angle from the dot product: cheaper than angle_between, precise enough here.
-    dot = np.minimum(np.abs(np.sum(composite[:-1] * composite[1:], axis=-1)), 1.0)
-    other = 2.0 * np.arccos(dot) + swing_p
+    # The child's global step G(t-1)* ⊗ G(t), G = q_P ⊗ M, has the scalar part of
+    # r_P ⊗ r_C (the scalar part of a product is invariant under cyclic shifts), so its
+    # angle comes without forming G.
+    scalar = step_p[..., 0] * step_c[..., 0] - np.einsum("...i,...i->...", step_p[..., 1:], step_c[..., 1:])
+    other = 2.0 * np.arccos(np.minimum(np.abs(scalar), 1.0)) + swing_p
     return counter, common, other
 
 
@@ -188,9 +192,10 @@ CLOSE_SHARE = 0.25
 
 
 def _local_baseline(x: np.ndarray) -> np.ndarray:
-    """Median of the two steps before and the two after each step: the local natural motion."""
-    p = np.concatenate((x[:1], x[:1], x, x[-1:], x[-1:]))
-    a, b, c, d = p[:-4], p[1:-3], p[3:-1], p[4:]
+    """Median of the two steps before and the two after each step, along the last axis."""
+    first, last = x[..., :1], x[..., -1:]
+    p = np.concatenate((first, first, x, last, last), axis=-1)
+    a, b, c, d = p[..., :-4], p[..., 1:-3], p[..., 3:-1], p[..., 4:]
     # The median of four values is their sum less the largest and the smallest, halved.
     high = np.maximum(np.maximum(a, b), np.maximum(c, d))
     low = np.minimum(np.minimum(a, b), np.minimum(c, d))
@@ -198,37 +203,54 @@ def _local_baseline(x: np.ndarray) -> np.ndarray:
 
 
 def _find_jumps(counter, common, other, tau: float):
-    """Steps where the chain counter-twists, with the jump size and its purity.
+    """Steps where a chain counter-twists, with the jump size and its purity.
 
     A step is a jump when its counter-twist stands out from the neighbouring steps (above
     the threshold and the chain's own noise) and most of what is unusual about the step
     is counter-twist: a whole-pose jump (the T-pose frame, a glitch) changes the common
     twist and the non-twist motion too, which errors never do.
-    Returns (steps, sizes, purities, tolerance).
+
+    Signals are (C, S) for C chains (or (S,) for one). Returns, per chain,
+    (steps, sizes, purities, tolerance).
     """
+    counter, common, other = (np.atleast_2d(x) for x in (counter, common, other))
+    chains, steps = counter.shape
     jump = Q.wrap(counter - _local_baseline(counter))
-    noise = 1.4826 * np.median(np.abs(jump))
-    tolerance = max(tau, NOISE_FACTOR * noise)
+    noise = 1.4826 * np.median(np.abs(jump), axis=1)
+    tolerance = np.maximum(tau, NOISE_FACTOR * noise)
     # Jumps a few steps apart spoil each other's median: measure each suspect step
-    # against the nearest steps that are not suspect, the same way for every signal.
-    suspect = np.abs(jump) > tolerance
+    # against the nearest steps of the same chain that are not suspect.
+    suspect = np.abs(jump) > tolerance[:, None]
     quiet = np.flatnonzero(~suspect)
     rows = np.flatnonzero(suspect)
+    if quiet.size and rows.size:
+        pos = np.searchsorted(quiet, rows)
+        before = quiet[np.clip(pos - 1, 0, quiet.size - 1)]
+        after = quiet[np.clip(pos, 0, quiet.size - 1)]
+        chain_of = rows // steps
+        before_ok = before // steps == chain_of
+        after_ok = after // steps == chain_of
+        before = np.where(before_ok, before, after)
+        after = np.where(after_ok, after, before)
+        usable = before_ok | after_ok
+        rows, before, after = rows[usable], before[usable], after[usable]
 
     def detrend(x: np.ndarray) -> np.ndarray:
         d = Q.wrap(x - _local_baseline(x))
         if quiet.size and rows.size:
-            pos = np.searchsorted(quiet, rows)
-            before = x[quiet[np.clip(pos - 1, 0, quiet.size - 1)]]
-            after = x[quiet[np.clip(pos, 0, quiet.size - 1)]]
-            d[rows] = Q.wrap(x[rows] - 0.5 * (before + after))
+            flat_x, flat_d = x.ravel(), d.reshape(-1)
+            flat_d[rows] = Q.wrap(flat_x[rows] - 0.5 * (flat_x[before] + flat_x[after]))
         return d
 
     jump = detrend(counter)
     unusual = 0.5 * np.abs(detrend(common)) + np.maximum(0.0, detrend(other))
     purity = np.abs(jump) / (np.abs(jump) + unusual + 1e-12)
-    steps = np.flatnonzero((np.abs(jump) > tolerance) & (purity > PURITY))
-    return steps, jump[steps], purity[steps], tolerance
+    found = (np.abs(jump) > tolerance[:, None]) & (purity > PURITY)
+    out = []
+    for k in range(chains):
+        at = np.flatnonzero(found[k])
+        out.append((at, jump[k, at], purity[k, at], float(tolerance[k])))
+    return out
 
 
 def _pair_jumps(steps, sizes, tolerance: float, max_len: int):
@@ -272,8 +294,8 @@ def _pair_jumps(steps, sizes, tolerance: float, max_len: int):
     return runs[::-1]
 
 
-def _kinematic_offset(counter, common, other, tau: float, max_len: int):
-    """Level-shift offsets from validated, paired counter-twist jumps.
+def _kinematic_offset(jumps, samples: int, max_len: int):
+    """Level-shift offsets from validated, paired counter-twist jumps (from `_find_jumps`).
 
     Inside an interval the offset is the running sum of its jumps, with the closing
     mismatch spread over its levels; outside, it is exactly zero, so residuals never
@@ -281,8 +303,8 @@ def _kinematic_offset(counter, common, other, tau: float, max_len: int):
     `max_len` samples, or before the clip ends) is flagged but not corrected.
     Returns offset (T,) and (first, last, peak, confidence, corrected) per interval.
     """
-    offset = np.zeros(counter.size + 1)
-    steps, sizes, purity, tolerance = _find_jumps(counter, common, other, tau)
+    offset = np.zeros(samples)
+    steps, sizes, purity, tolerance = jumps
     if steps.size == 0:
         return offset, []
     records = []
@@ -305,42 +327,30 @@ def _kinematic_offset(counter, common, other, tau: float, max_len: int):
     return offset, records
 
 
-def refine_chain(
-    parent: np.ndarray,
-    child: np.ndarray,
-    geometry: ChainGeometry,
-    *,
-    fps: float,
-    settings: RefineSettings = RefineSettings(),
-    keep: list[tuple[int, int]] | None = None,
-) -> ChainResult:
-    """Detect twist errors on one chain and remove them from the parent.
-
-    parent, child: (T, 4) local rotations. fps converts the threshold (°/s) and the
-    longest interval (s) to samples. keep: if given, only offsets inside these
-    (first, last) sample ranges are removed; other intervals are reported uncorrected.
-    """
-    validate_geometry(geometry)
+def _checked_settings(settings: RefineSettings, fps: float) -> tuple[float, int]:
+    """The threshold per sample (radians) and the longest interval in samples."""
     if settings.estimator not in ESTIMATORS:
         raise ValueError(f"unknown estimator {settings.estimator!r}; choose one of {', '.join(ESTIMATORS)}")
     if not fps > 0:
         raise ValueError("the frame rate must be positive")
-    parent = _validate_rotations("parent", parent)
-    child = _validate_rotations("child", child)
-    if parent.shape != child.shape:
-        raise ValueError("parent and child must have the same number of samples")
-    geometry = ChainGeometry(
+    return np.radians(settings.threshold) / fps, max(1, int(round(settings.max_interval * fps)))
+
+
+def _normalized(geometry: ChainGeometry) -> ChainGeometry:
+    validate_geometry(geometry)
+    return ChainGeometry(
         Q.normalize_vector(np.asarray(geometry.axis, float)),
         Q.normalize(np.asarray(geometry.child_rest, float)),
         Q.normalize_vector(np.asarray(geometry.grandchild_dir, float)),
     )
+
+
+def _refine(parent, child, geometry, tau, max_len, estimator, keep, jumps=None) -> ChainResult:
+    """refine_chain on validated input; `jumps` are this chain's precomputed `_find_jumps`, if any."""
     samples = parent.shape[0]
     if samples < 3:
         return ChainResult(parent, child, np.zeros(samples), [])
-    tau = np.radians(settings.threshold) / fps
-    max_len = max(1, int(round(settings.max_interval * fps)))
-
-    if settings.estimator == "paper":
+    if estimator == "paper":
         d_parent, d_child = paper_changes(parent, child, geometry)
         offset, flagged, ratio = _paper_offset(d_parent, d_child, tau)
         records = []
@@ -350,8 +360,9 @@ def refine_chain(
             conf = float(np.mean(ratio[max(0, first - 1) : last + 1][steps])) if steps.any() else 0.0
             records.append((first, last, float(seg[np.argmax(np.abs(seg))]), conf, True))
     else:
-        counter, common, other = kinematic_changes(parent, child, geometry)
-        offset, records = _kinematic_offset(counter, common, other, tau, max_len)
+        if jumps is None:
+            jumps = _find_jumps(*kinematic_changes(parent, child, geometry), tau)[0]
+        offset, records = _kinematic_offset(jumps, samples, max_len)
 
     if keep is not None:
         mask = np.zeros(samples, dtype=bool)
@@ -368,23 +379,74 @@ def refine_chain(
     return ChainResult(new_parent, new_child, np.degrees(offset), intervals)
 
 
+def refine_chain(
+    parent: np.ndarray,
+    child: np.ndarray,
+    geometry: ChainGeometry,
+    *,
+    fps: float,
+    settings: RefineSettings = RefineSettings(),
+    keep: list[tuple[int, int]] | None = None,
+) -> ChainResult:
+    """Detect twist errors on one chain and remove them from the parent.
+
+    parent, child: (T, 4) local rotations. fps converts the threshold (°/s) and the
+    longest interval (s) to samples. keep: if given, only offsets inside these
+    (first, last) sample ranges are removed; other intervals are reported uncorrected.
+    """
+    tau, max_len = _checked_settings(settings, fps)
+    geometry = _normalized(geometry)
+    parent = _validate_rotations("parent", parent)
+    child = _validate_rotations("child", child)
+    if parent.shape != child.shape:
+        raise ValueError("parent and child must have the same number of samples")
+    return _refine(parent, child, geometry, tau, max_len, settings.estimator, keep)
+
+
 def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings(), keep=None):
     """Refine several chains of one skeleton in order (root-first), each seeing the last's output.
 
     rotations: bone name -> (T, 4). geometries: Chain -> ChainGeometry. keep: optional
     Chain -> list of (first, last) sample ranges. Returns (new rotations, Chain -> ChainResult).
+
+    The kinematic signals and jumps of every chain are found in one vectorized pass; a
+    chain is looked at again only if an earlier chain's correction changed its bones.
     """
+    tau, max_len = _checked_settings(settings, fps)
     current = dict(rotations)
+    bones = {b for chain in chains for b in (chain.parent, chain.child)}
+    for bone in bones:
+        current[bone] = _validate_rotations(bone, current[bone])
+    if len({current[b].shape for b in bones}) > 1:
+        raise ValueError("every bone must have the same number of samples")
+    geoms = {chain: _normalized(geometries[chain]) for chain in chains}
+
+    batch = None
+    if settings.estimator == "kinematic" and chains:
+        stacked = ChainGeometry(
+            np.stack([geoms[c].axis for c in chains])[:, None, :], np.stack([geoms[c].child_rest for c in chains])
+        )
+        parents = np.stack([current[c.parent] for c in chains])
+        children = np.stack([current[c.child] for c in chains])
+        if parents.shape[1] >= 3:
+            batch = _find_jumps(*kinematic_changes(parents, children, stacked), tau)
+
+    changed: set[str] = set()
     results = {}
-    for chain in chains:
-        result = refine_chain(
+    for k, chain in enumerate(chains):
+        fresh = batch is not None and not ({chain.parent, chain.child} & changed)
+        result = _refine(
             current[chain.parent],
             current[chain.child],
-            geometries[chain],
-            fps=fps,
-            settings=settings,
-            keep=None if keep is None else keep.get(chain, []),
+            geoms[chain],
+            tau,
+            max_len,
+            settings.estimator,
+            None if keep is None else keep.get(chain, []),
+            batch[k] if fresh else None,
         )
+        if np.any(result.offset):
+            changed.update((chain.parent, chain.child))
         current[chain.parent] = result.parent
         current[chain.child] = result.child
         results[chain] = result

@@ -21,7 +21,7 @@ def identity(shape: tuple[int, ...] = ()) -> np.ndarray:
 def normalize(q: np.ndarray) -> np.ndarray:
     """Scale to unit length; a zero quaternion becomes the identity rather than NaN."""
     q = np.asarray(q, dtype=float)
-    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    n = np.sqrt(np.einsum("...i,...i->...", q, q))[..., None]
     out = np.divide(q, n, out=np.zeros_like(q), where=n > _EPS)
     out[..., 0] = np.where(n[..., 0] > _EPS, out[..., 0], 1.0)
     return out
@@ -58,14 +58,14 @@ def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def conjugate_by(r: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """r ⊗ q ⊗ r* for one fixed rotation r: q's rotation expressed in r's frame.
+    """r ⊗ q ⊗ r* for a fixed rotation r (4,) or one per track (C, 4) with q (C, T, 4).
 
     Conjugation only rotates the vector part, so this is one small matrix product.
     """
     q = np.asarray(q, dtype=float)
     out = np.empty(q.shape)
     out[..., 0] = q[..., 0]
-    out[..., 1:] = q[..., 1:] @ to_matrix(r).T
+    out[..., 1:] = q[..., 1:] @ np.swapaxes(to_matrix(r), -1, -2)
     return out
 
 
