@@ -215,12 +215,13 @@ def _find_jumps(counter, common, other, tau: float):
     """
     counter, common, other = (np.atleast_2d(x) for x in (counter, common, other))
     chains, steps = counter.shape
-    jump = Q.wrap(counter - _local_baseline(counter))
-    noise = 1.4826 * np.median(np.abs(jump), axis=1)
-    tolerance = np.maximum(tau, NOISE_FACTOR * noise)
-    # Jumps a few steps apart spoil each other's median: measure each suspect step
-    # against the nearest steps of the same chain that are not suspect.
-    suspect = np.abs(jump) > tolerance[:, None]
+    # Jumps a few steps apart spoil each other's median: measure each suspect step (one
+    # with any signal out of line) against the nearest steps of the chain that are not.
+    suspect = (
+        (np.abs(Q.wrap(counter - _local_baseline(counter))) > tau)
+        | (np.abs(Q.wrap(common - _local_baseline(common))) > tau)
+        | (other - _local_baseline(other) > tau)
+    )
     quiet = np.flatnonzero(~suspect)
     rows = np.flatnonzero(suspect)
     if quiet.size and rows.size:
@@ -243,6 +244,9 @@ def _find_jumps(counter, common, other, tau: float):
         return d
 
     jump = detrend(counter)
+    # The chain's own noise, measured once the jumps no longer spoil their neighbours.
+    noise = 1.4826 * np.median(np.abs(jump), axis=1)
+    tolerance = np.maximum(tau, NOISE_FACTOR * noise)
     unusual = 0.5 * np.abs(detrend(common)) + np.maximum(0.0, detrend(other))
     purity = np.abs(jump) / (np.abs(jump) + unusual + 1e-12)
     found = (np.abs(jump) > tolerance[:, None]) & (purity > PURITY)
@@ -259,7 +263,8 @@ def _pair_jumps(steps, sizes, tolerance: float, max_len: int):
     A run of consecutive jumps forms an interval when its running sum (the offset) comes
     back to within max(tolerance, CLOSE_SHARE x the level before the last jump) of zero
     within `max_len` samples. Runs are chosen by dynamic programming to maximise the
-    jumps explained, each weighted by how well its run closes: a jump whose partner was
+    jumps explained, each counting from 1 (exact return) down to 0.5 (at the limit) by
+    how well its run closes: a jump whose partner was
     missed (say, hidden in a whole-pose glitch) stays unexplained instead of borrowing the
     next interval's onset. Returns a list of (first_jump, last_jump, residual) index runs.
     """
@@ -279,7 +284,7 @@ def _pair_jumps(steps, sizes, tolerance: float, max_len: int):
             allowed = max(tolerance, CLOSE_SHARE * abs(before))
             if abs(closing) >= allowed or abs(before) < tolerance:
                 continue
-            score = best[a] + (last - a + 1) * (1.0 - abs(closing) / allowed)
+            score = best[a] + (last - a + 1) * (1.0 - 0.5 * abs(closing) / allowed)
             if score > best[i]:
                 best[i], choice[i] = score, (a, closing)
     runs = []

@@ -275,10 +275,11 @@ def to_euler(q: np.ndarray, order: str, reference: np.ndarray | None = None) -> 
     # R = R_k · R_j · R_i ; parity of the permutation decides the signs.
     parity = 1.0 if (j - i) % 3 == 1 else -1.0
     sy = -parity * m[..., k, i]
+    cy = np.hypot(m[..., k, j], m[..., k, k])
     first = np.arctan2(parity * m[..., k, j], m[..., k, k])
-    middle = np.arcsin(np.clip(sy, -1.0, 1.0))
+    middle = np.arctan2(sy, cy)  # atan2 stays accurate near ±90°, where arcsin does not
     last = np.arctan2(parity * m[..., j, i], m[..., i, i])
-    gimbal = np.abs(sy) > 1.0 - 1e-9
+    gimbal = cy < 1e-9
     if np.any(gimbal):
         first = np.where(gimbal, np.arctan2(-parity * m[..., j, k], m[..., j, j]), first)
         last = np.where(gimbal, 0.0, last)
