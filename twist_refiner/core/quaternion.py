@@ -175,21 +175,22 @@ def swing_twist(q: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 
 def shortest_arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Rotation taking unit vector a to unit vector b along the great circle.
+    """Rotation taking unit vector a to unit vector b along the great circle (Eq. 4-6).
 
-    Built as normalize(1 + a·b, a × b), which equals (cos φ/2, n sin φ/2) of Eq. 4-6
-    without an arccos; for opposite vectors it turns 180° about a perpendicular axis.
+    Axis n = (a × b)/|a × b| and angle φ = atan2(|a × b|, a · b), which stays accurate
+    right up to opposite vectors; only where a × b vanishes in floating point (b = ±a)
+    is the axis taken as a fixed perpendicular of a.
     """
     a = normalize_vector(a)
     b = normalize_vector(b)
     cross = np.cross(a, b)
-    dot = np.sum(a * b, axis=-1)
-    q = np.concatenate(((1.0 + dot)[..., None], cross), axis=-1)
-    opposite = (1.0 + dot) < 1e-9
-    if np.any(opposite):
-        perp = perpendicular(a)
-        q = np.where(opposite[..., None], np.concatenate((np.zeros_like(dot)[..., None], perp), axis=-1), q)
-    return normalize(q)
+    sin = np.linalg.norm(cross, axis=-1)
+    phi = np.arctan2(sin, np.sum(a * b, axis=-1))
+    degenerate = sin < 1e-14
+    axis = np.divide(cross, sin[..., None], out=np.zeros_like(cross), where=~degenerate[..., None])
+    if np.any(degenerate):
+        axis = np.where(degenerate[..., None], perpendicular(a), axis)
+    return from_axis_angle(axis, phi)
 
 
 def perpendicular(a: np.ndarray) -> np.ndarray:
@@ -279,7 +280,7 @@ def to_euler(q: np.ndarray, order: str, reference: np.ndarray | None = None) -> 
     first = np.arctan2(parity * m[..., k, j], m[..., k, k])
     middle = np.arctan2(sy, cy)  # atan2 stays accurate near ±90°, where arcsin does not
     last = np.arctan2(parity * m[..., j, i], m[..., i, i])
-    gimbal = cy < 1e-9
+    gimbal = cy < 1e-8  # where either branch errs by at most ~1e-8 rad
     if np.any(gimbal):
         first = np.where(gimbal, np.arctan2(-parity * m[..., j, k], m[..., j, j]), first)
         last = np.where(gimbal, 0.0, last)
