@@ -16,7 +16,6 @@ import numpy as np
 
 from . import bvh as bvh_io
 from . import engine, metrics, synthetic
-from . import quaternion as Q
 from .chains import Chain, detect_chains
 
 PROTOCOLS = ("plain", "natural")
@@ -62,31 +61,9 @@ def joint_type(name: str) -> str:
 
 
 def bvh_skeleton(clip: bvh_io.BVH) -> Skeleton:
-    """Chains found from the joint names, with rest geometry from the offsets.
-
-    BVH joints have no rest rotation, so the child's rest orientation is the identity and
-    the twist axis is the child's offset. Where the child branches (the hand) or the
-    grandchild starts at the child, the child frame's Z axis stands in for the
-    child-grandchild vector, as in the paper.
-    """
-    heads: list[np.ndarray] = []
-    records = []
-    for joint in clip.joints:
-        head = joint.offset + (heads[joint.parent] if joint.parent >= 0 else 0.0)
-        heads.append(head)
-        records.append((joint.name, clip.joints[joint.parent].name if joint.parent >= 0 else None, head))
-    chains = list(detect_chains(records))
-    geometries = {}
-    for chain in chains:
-        child_index = clip.index(chain.child)
-        child = clip.joints[child_index]
-        grand = np.zeros(3)
-        if chain.grandchild is not None and len(clip.children(child_index)) == 1:
-            grand = heads[clip.index(chain.grandchild)] - heads[child_index]
-        grand_dir = grand if np.linalg.norm(grand) > 1e-9 else np.array([0.0, 0.0, 1.0])
-        geometries[chain] = engine.ChainGeometry(
-            Q.normalize_vector(child.offset), Q.identity(), Q.normalize_vector(grand_dir)
-        )
+    """Chains found from the joint names, with rest geometry from the offsets."""
+    chains = list(detect_chains(bvh_io.bone_records(clip)))
+    geometries = {chain: bvh_io.chain_geometry(clip, chain) for chain in chains}
     bones = sorted({b for c in chains for b in (c.parent, c.child)})
     rotations = {b: clip.local_rotations(clip.index(b)) for b in bones}
     return Skeleton(chains, geometries, rotations, clip.fps)
