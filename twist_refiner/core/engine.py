@@ -299,6 +299,22 @@ def _pair_jumps(steps, sizes, tolerance: float, max_len: int):
     return runs[::-1]
 
 
+def _split_at_returns(a: int, b: int, sizes: np.ndarray, tolerance: float):
+    """The run of jumps a..b cut wherever its offset comes back near zero.
+
+    Two intervals a few frames apart may be paired as one run; cut, each is reviewed on
+    its own and the frames between them keep exactly their values. Yields
+    (first_jump, last_jump, closing offset) with at least two jumps each.
+    """
+    start, level = a, 0.0
+    for k in range(a, b + 1):
+        previous, level = level, float(Q.wrap(level + sizes[k]))
+        returned = abs(level) < max(tolerance, CLOSE_SHARE * abs(previous))
+        if k == b or (k > start and k <= b - 2 and returned):
+            yield start, k, level
+            start, level = k + 1, 0.0
+
+
 def _kinematic_offset(jumps, samples: int, max_len: int):
     """Level-shift offsets from validated, paired counter-twist jumps (from `_find_jumps`).
 
@@ -314,7 +330,8 @@ def _kinematic_offset(jumps, samples: int, max_len: int):
         return offset, []
     records = []
     paired = np.zeros(steps.size, dtype=bool)
-    for a, b, closing in _pair_jumps(steps, sizes, tolerance, max_len):
+    runs = [sub for run in _pair_jumps(steps, sizes, tolerance, max_len) for sub in _split_at_returns(*run[:2], sizes, tolerance)]
+    for a, b, closing in runs:
         paired[a : b + 1] = True
         levels = Q.wrap(np.cumsum(sizes[a:b]))
         levels = levels - closing * np.arange(1, b - a + 1) / (b - a + 1)
