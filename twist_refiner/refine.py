@@ -1,0 +1,250 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Refine one armature's assigned action in place: the Blender-side job shared by the
+operator and the batch.
+
+Order matters for the user's data: validate everything, read every key, run the engine,
+plan every write, and only then write, all or nothing.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import bpy
+import numpy as np
+
+from . import action_data, anim_io, results, rig
+from .core import engine
+from .core.chains import Chain
+
+FRAME_RANGES = ("ACTION", "SCENE", "PREVIEW")
+
+
+class RefineError(Exception):
+    """The object cannot be refined as asked; nothing was changed. The message is for the user."""
+
+
+@dataclass
+class RefineSummary:
+    """What a run did. intervals are per chain, in scene frames."""
+
+    intervals: dict[Chain, list[results.FrameInterval]]
+    bones_changed: list[str]
+    largest: float
+    seconds: float
+    message: str
+    detect_only: bool = False
+    warnings: list[str] = field(default_factory=list)
+
+
+def _frame_limits(scene: bpy.types.Scene, frame_range: str) -> tuple[float, float] | None:
+    if frame_range == "ACTION":
+        return None
+    if frame_range == "PREVIEW" and scene.use_preview_range:
+        return float(scene.frame_preview_start), float(scene.frame_preview_end)
+    if frame_range in ("SCENE", "PREVIEW"):
+        return float(scene.frame_start), float(scene.frame_end)
+    raise RefineError(f"Unknown frame range {frame_range!r}; use one of {', '.join(FRAME_RANGES)}")
+
+
+def _default_chains(obj: bpy.types.Object) -> list[Chain]:
+    from . import rig_chains
+
+    return list(rig_chains.chains_for_object(obj))
+
+
+def _sample_ranges(timeline: np.ndarray, frame_ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """Scene frame ranges -> inclusive sample index ranges on `timeline`."""
+    out = []
+    for start, end in frame_ranges:
+        first = int(np.searchsorted(timeline, start - 0.5))
+        last = int(np.searchsorted(timeline, end + 0.5)) - 1
+        if last >= first:
+            out.append((first, last))
+    return out
+
+
+def _count(n: int, word: str) -> str:
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
+def refine_object(
+    obj: bpy.types.Object,
+    *,
+    settings: engine.RefineSettings,
+    chains: list[Chain] | None = None,
+    frame_range: str = "ACTION",
+    detect_only: bool = False,
+    report: Callable[[set[str], str], None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> RefineSummary:
+    """Detect (and unless `detect_only`, remove) twist errors in `obj`'s assigned action.
+
+    Raises RefineError with a message for the user; the action is then exactly as it was.
+    `report({'WARNING'}, msg)` receives warnings; `progress(done, total)` chain counts.
+    """
+    t0 = time.perf_counter()
+    warnings: list[str] = []
+
+    def warn(msg: str) -> None:
+        warnings.append(msg)
+        if report is not None:
+            report({"WARNING"}, msg)
+
+    if obj is None:
+        raise RefineError("No active object")
+    if obj.type != "ARMATURE":
+        raise RefineError(f'"{obj.name}" is not an armature')
+    action, _slot = anim_io.assigned_action(obj)
+    if action is None:
+        raise RefineError(f'"{obj.name}" has no animation data or no action assigned')
+    problem = anim_io.edit_problem(obj)
+    if problem:
+        raise RefineError(problem)
+    channels = anim_io.channels_for(obj)
+    if channels is None or channels.fcurves is None or not len(channels.fcurves):
+        raise RefineError(f'Action "{action.name}" has no F-curves for "{obj.name}"')
+    scene = bpy.context.scene
+    limits = _frame_limits(scene, frame_range)
+    if chains is None:
+        chains = _default_chains(obj)
+    if not chains:
+        raise RefineError(f'No joint chains found on "{obj.name}"; add chains in the Twist panel')
+    try:
+        geometries = rig.chain_geometries(obj.data, chains)
+    except rig.RigError as exc:
+        raise RefineError(str(exc)) from None
+
+    # Read every bone once.
+    keys: dict[str, action_data.BoneKeys | None] = {}
+    try:
+        for chain in chains:
+            for name in (chain.parent, chain.child):
+                if name not in keys:
+                    keys[name] = action_data.read_bone(channels, obj.pose.bones[name], limits)
+    except action_data.KeyDataError as exc:
+        raise RefineError(str(exc)) from None
+    used = [c for c in chains if keys[c.parent] is not None and keys[c.child] is not None]
+    skipped = [c for c in chains if c not in used]
+    if not used:
+        names = ", ".join(sorted({n for c in chains for n in (c.parent, c.child)}))
+        raise RefineError(f'Action "{action.name}" has no rotation curves on the chain bones ({names})')
+    if skipped:
+        warn("Skipped chains without rotation keys: " + ", ".join(f"{c.parent} > {c.child}" for c in skipped))
+    bones = list(dict.fromkeys(n for c in used for n in (c.parent, c.child)))
+    for name in bones:
+        if keys[name].filled:
+            warn(f'"{name}": its rotation channels are keyed on different frames; worked on their union')
+
+    timeline = np.unique(np.concatenate([keys[n].frames for n in bones]))
+    if len(timeline) < 3:
+        where = "in the frame range" if limits is not None else "in the action"
+        raise RefineError(f"The chain bones have {len(timeline)} keyed frame(s) {where}; refining needs at least 3")
+    rotations = {}
+    for name in bones:
+        bk = keys[name]
+        rotations[name] = bk.quaternions() if np.array_equal(bk.frames, timeline) else bk.sample(timeline)
+
+    render = scene.render
+    fps = render.fps / render.fps_base
+    # Sparse keys are further apart than a frame: the threshold is per second, so scale it.
+    sample_rate = fps / float(np.median(np.diff(timeline)))
+
+    reviewed = results.reviewed_ranges(action)
+    keep = None
+    if reviewed is not None:
+        keep = {c: _sample_ranges(timeline, reviewed.get((c.parent, c.child), [])) for c in used}
+
+    current = rotations
+    chain_results: dict[Chain, engine.ChainResult] = {}
+    for i, chain in enumerate(used):
+        if progress is not None:
+            progress(i, len(used))
+        try:
+            current, one = engine.refine_chains(
+                current, [chain], geometries, fps=sample_rate, settings=settings, keep=keep
+            )
+        except ValueError as exc:
+            raise RefineError(f"Chain {chain.parent} > {chain.child}: {exc}") from None
+        chain_results.update(one)
+    if progress is not None:
+        progress(len(used), len(used))
+
+    def frame(i: int) -> int:
+        return int(round(float(timeline[i])))
+
+    intervals = {
+        c: [
+            results.FrameInterval(c.parent, c.child, frame(iv.first), frame(iv.last), iv.peak, iv.confidence, iv.corrected)
+            for iv in r.intervals
+        ]
+        for c, r in chain_results.items()
+    }
+
+    bones_changed: list[str] = []
+    if not detect_only:
+        writes = []
+        try:
+            for name in bones:
+                bk = keys[name]
+                rows = np.searchsorted(timeline, bk.frames)
+                plan = action_data.plan_write(bk, current[name][rows])
+                lost = 0
+                if len(rows) < len(timeline):
+                    unkeyed = np.ones(len(timeline), bool)
+                    unkeyed[rows] = False
+                    lost = int(np.count_nonzero(action_data.moved(current[name], rotations[name]) & unkeyed))
+                if lost:
+                    warn(f'"{name}" has no keys on {lost} corrected frame(s) where other chain bones do; those were not changed')
+                if plan is not None:
+                    problem = action_data.lock_problem(obj.pose.bones[name])
+                    if problem:
+                        raise RefineError(problem)
+                    writes.append(plan)
+                    bones_changed.append(name)
+        except action_data.KeyDataError as exc:
+            raise RefineError(str(exc)) from None
+        for bw in writes:
+            if bw.added_keys:
+                warn(f'"{bw.keys.bone}": added {bw.added_keys} key(s) on frames where a rotation channel had none')
+            if bw.created_curves:
+                names = "WXYZ" if len(bw.keys.curves) == 4 else "XYZ"
+                channel_list = ", ".join(names[i] for i in bw.created_curves)
+                warn(f'"{bw.keys.bone}": created F-curves for its unkeyed rotation channel(s) {channel_list}')
+        try:
+            action_data.apply_writes(channels, writes)
+        except Exception as exc:
+            raise RefineError(f"Writing the corrected keys failed, the action was restored: {exc}") from None
+
+    all_intervals = [iv for ivs in intervals.values() for iv in ivs]
+    applied = [iv for iv in all_intervals if iv.corrected] if not detect_only else []
+    shown = applied if not detect_only else all_intervals
+    largest = max((abs(iv.peak) for iv in shown), default=0.0)
+    seconds = time.perf_counter() - t0
+    if not all_intervals:
+        message = f"No twist errors found on {_count(len(used), 'chain')}, {seconds:.2f} s"
+    elif detect_only:
+        message = (
+            f"Found {_count(len(all_intervals), 'interval')} on {_count(len({iv.bone for iv in all_intervals}), 'bone')}, "
+            f"largest {largest:.0f}°, {seconds:.2f} s; nothing was changed"
+        )
+    else:
+        message = (
+            f"Refined {_count(len(applied), 'interval')} on {_count(len(bones_changed), 'bone')}, "
+            f"largest {largest:.0f}°, {seconds:.2f} s"
+        )
+        left = len(all_intervals) - len(applied)
+        if left:
+            message += f"; {_count(left, 'flagged interval')} left as they were"
+    results.store(
+        action,
+        all_intervals,
+        summary=message,
+        estimator=settings.estimator,
+        threshold=settings.threshold,
+        detect_only=detect_only,
+        scene=scene,
+    )
+    return RefineSummary(intervals, bones_changed, largest, seconds, message, detect_only, warnings)

@@ -1,0 +1,65 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Chain rest geometry from an armature's bones, in the frames pose rotations live in.
+
+Pose rotations are relative to each bone's rest orientation, so the twist axis and the
+child's rest orientation are read from `matrix_local` and the bone heads. The axis is
+the direction to the child's head, not the bone's +Y: bones with several children or
+zero length (CMU Hips, Spine1, LeftHand) get a tail that does not point at the child.
+"""
+
+from __future__ import annotations
+
+import bpy
+import numpy as np
+
+from .core import quaternion as Q
+from .core.chains import Chain
+from .core.engine import ChainGeometry
+
+_MIN_LENGTH = 1e-6
+"""Bone heads closer than this (armature units) count as coinciding."""
+
+
+class RigError(ValueError):
+    """The armature cannot provide the geometry a chain needs."""
+
+
+def _matrix(m) -> np.ndarray:
+    # np.array(Matrix) is float32 on 5.0 and float64 on 4.x: pin float64.
+    return np.array(m, dtype=float)
+
+
+def chain_geometry(armature: bpy.types.Armature, chain: Chain) -> ChainGeometry:
+    """The rest geometry of `chain` on `armature`; raises RigError with a clear message."""
+    bones = armature.bones
+    missing = [name for name in (chain.parent, chain.child, chain.grandchild) if name and bones.get(name) is None]
+    if missing:
+        raise RigError(f'Armature "{armature.name}" has no bone named {", ".join(repr(m) for m in missing)}')
+    parent = bones[chain.parent]
+    child = bones[chain.child]
+    p_inv = np.linalg.inv(_matrix(parent.matrix_local))
+    c_mat = _matrix(child.matrix_local)
+    p_head = np.array(parent.head_local, dtype=float)
+    c_head = np.array(child.head_local, dtype=float)
+
+    to_child = p_inv[:3, :3] @ (c_head - p_head)
+    if np.linalg.norm(to_child) < _MIN_LENGTH:
+        raise RigError(
+            f'Chain {chain.parent} > {chain.child}: the head of "{chain.child}" is at the head of '
+            f'"{chain.parent}", so there is no twist axis; pick a child that starts away from the parent'
+        )
+    axis = Q.normalize_vector(to_child)
+    child_rest = Q.from_matrix((p_inv @ c_mat)[:3, :3])
+
+    grandchild_dir = np.array([0.0, 1.0, 0.0])
+    if chain.grandchild:
+        c_inv = np.linalg.inv(c_mat)
+        to_gc = c_inv[:3, :3] @ (np.array(bones[chain.grandchild].head_local, dtype=float) - c_head)
+        if np.linalg.norm(to_gc) >= _MIN_LENGTH:
+            grandchild_dir = Q.normalize_vector(to_gc)
+    return ChainGeometry(axis=axis, child_rest=child_rest, grandchild_dir=grandchild_dir)
+
+
+def chain_geometries(armature: bpy.types.Armature, chains: list[Chain]) -> dict[Chain, ChainGeometry]:
+    """Geometry of every chain, validating them all before any is used."""
+    return {chain: chain_geometry(armature, chain) for chain in chains}
