@@ -157,18 +157,15 @@ def refine_object(
     if reviewed is not None:
         keep = {c: _sample_ranges(timeline, reviewed.get((c.parent, c.child), [])) for c in used}
 
-    current = rotations
-    chain_results: dict[Chain, engine.ChainResult] = {}
-    for i, chain in enumerate(used):
-        if progress is not None:
-            progress(i, len(used))
-        try:
-            current, one = engine.refine_chains(
-                current, [chain], geometries, fps=sample_rate, settings=settings, keep=keep
-            )
-        except ValueError as exc:
-            raise RefineError(f"Chain {chain.parent} > {chain.child}: {exc}") from None
-        chain_results.update(one)
+    if progress is not None:
+        progress(0, len(used))
+    try:
+        # All chains in one call: the engine finds every chain's jumps in one vectorized pass.
+        current, chain_results = engine.refine_chains(
+            rotations, used, geometries, fps=sample_rate, settings=settings, keep=keep
+        )
+    except ValueError as exc:
+        raise RefineError(str(exc)) from None
     if progress is not None:
         progress(len(used), len(used))
 

@@ -127,19 +127,46 @@ def kinematic_changes(parent: np.ndarray, child: np.ndarray, geometry: ChainGeom
 
     Several chains of equal length can go at once: parent and child (C, T, 4) with a
     geometry whose axis is (C, 1, 3) and child_rest (C, 4); the results are then (C, T-1).
+    The products are written out component by component on contiguous arrays, which is
+    several times faster than general quaternion products on interleaved (..., 4) data.
     """
-    a = geometry.axis
-    step_p = Q.multiply(Q.conjugate(parent[..., :-1, :]), parent[..., 1:, :])
-    in_parent = Q.conjugate_by(geometry.child_rest, child)
-    step_c = Q.multiply(in_parent[..., 1:, :], Q.conjugate(in_parent[..., :-1, :]))
-    twist_p, swing_p = Q.twist_swing_angles(step_p, a)
-    twist_c = Q.twist_angle(step_c, a)
+    pw, px, py, pz = np.ascontiguousarray(np.moveaxis(parent, -1, 0))
+    cw, cx, cy, cz = np.ascontiguousarray(np.moveaxis(child, -1, 0))
+    rest = Q.to_matrix(geometry.child_rest)[..., None]  # entries broadcast against (..., T-1)
+    ax, ay, az = np.moveaxis(np.asarray(geometry.axis, dtype=float), -1, 0)
+    # The axis in the child's frame: Rrel^T a.
+    bx = rest[..., 0, 0, :] * ax + rest[..., 1, 0, :] * ay + rest[..., 2, 0, :] * az
+    by = rest[..., 0, 1, :] * ax + rest[..., 1, 1, :] * ay + rest[..., 2, 1, :] * az
+    bz = rest[..., 0, 2, :] * ax + rest[..., 1, 2, :] * ay + rest[..., 2, 2, :] * az
+
+    # Parent step r_P = q_P(t-1)* ⊗ q_P(t).
+    w0, x0, y0, z0 = pw[..., :-1], px[..., :-1], py[..., :-1], pz[..., :-1]
+    w1, x1, y1, z1 = pw[..., 1:], px[..., 1:], py[..., 1:], pz[..., 1:]
+    sw = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
+    sx = w0 * x1 - x0 * w1 - y0 * z1 + z0 * y1
+    sy = w0 * y1 + x0 * z1 - y0 * w1 - z0 * x1
+    sz = w0 * z1 - x0 * y1 + y0 * x1 - z0 * w1
+    twist_p, swing_p = Q.twist_swing_from_parts(sw, sx * ax + sy * ay + sz * az)
+
+    # Child step in its own frame, q_C(t) ⊗ q_C(t-1)*; in the parent's frame it is this
+    # conjugated by Rrel, whose twist about a is this one's about Rrel^T a.
+    w0, x0, y0, z0 = cw[..., :-1], cx[..., :-1], cy[..., :-1], cz[..., :-1]
+    w1, x1, y1, z1 = cw[..., 1:], cx[..., 1:], cy[..., 1:], cz[..., 1:]
+    uw = w1 * w0 + x1 * x0 + y1 * y0 + z1 * z0
+    ux = -w1 * x0 + x1 * w0 - y1 * z0 + z1 * y0
+    uy = -w1 * y0 + x1 * z0 + y1 * w0 - z1 * x0
+    uz = -w1 * z0 - x1 * y0 + y1 * x0 + z1 * w0
+    twist_c = Q.twist_swing_from_parts(uw, ux * bx + uy * by + uz * bz)[0]
+
     common = Q.wrap(twist_p + twist_c)
     counter = Q.wrap(twist_p - 0.5 * common)
     # The child's global step G(t-1)* ⊗ G(t), G = q_P ⊗ M, has the scalar part of
     # r_P ⊗ r_C (the scalar part of a product is invariant under cyclic shifts), so its
-    # angle comes without forming G.
-    scalar = step_p[..., 0] * step_c[..., 0] - np.einsum("...i,...i->...", step_p[..., 1:], step_c[..., 1:])
+    # angle comes without forming G: r_P.w r_C.w - r_P.v · (Rrel u).
+    rx = rest[..., 0, 0, :] * sx + rest[..., 1, 0, :] * sy + rest[..., 2, 0, :] * sz
+    ry = rest[..., 0, 1, :] * sx + rest[..., 1, 1, :] * sy + rest[..., 2, 1, :] * sz
+    rz = rest[..., 0, 2, :] * sx + rest[..., 1, 2, :] * sy + rest[..., 2, 2, :] * sz
+    scalar = sw * uw - (rx * ux + ry * uy + rz * uz)
     other = 2.0 * np.arccos(np.minimum(np.abs(scalar), 1.0)) + swing_p
     return counter, common, other
 

@@ -149,12 +149,16 @@ def twist_swing_angles(q: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.
     q = np.asarray(q, dtype=float)
     axis = normalize_vector(axis)
     proj = q[..., 1:] @ axis if axis.ndim == 1 else np.sum(q[..., 1:] * axis, axis=-1)
-    w = q[..., 0]
+    return twist_swing_from_parts(q[..., 0], proj, np.einsum("...i,...i->...", q, q))
+
+
+def twist_swing_from_parts(w: np.ndarray, proj: np.ndarray, norm2: np.ndarray | float = 1.0):
+    """twist_swing_angles from a rotation's w, its axial part q.xyz · axis and |q|²."""
     # Taking w >= 0 keeps 2*atan2 inside (-π, π]: q and -q give the same twist.
     sign = np.where(w < 0.0, -1.0, 1.0)
     twist = 2.0 * np.arctan2(sign * proj, sign * w)
     kept = w * w + proj * proj
-    swing = 2.0 * np.arctan2(np.sqrt(np.maximum(0.0, np.sum(q * q, axis=-1) - kept)), np.sqrt(kept))
+    swing = 2.0 * np.arctan2(np.sqrt(np.maximum(0.0, norm2 - kept)), np.sqrt(kept))
     return twist, swing
 
 
@@ -255,13 +259,15 @@ def from_euler(angles: np.ndarray, order: str) -> np.ndarray:
     Blender's order 'XYZ' applies X first, then Y, then Z (R = Rz · Ry · Rx); BVH channel
     lists 'Zrotation Yrotation Xrotation' are the same rotation as Blender's 'XYZ'.
     """
-    angles = np.asarray(angles, dtype=float)
-    q = identity(angles.shape[:-1])
+    half = 0.5 * np.asarray(angles, dtype=float)
+    cos, sin = np.cos(half), np.sin(half)
+    q = None
     for letter in order:
         i = _AXIS_INDEX[letter]
-        e = np.zeros(3)
-        e[i] = 1.0
-        q = multiply(from_axis_angle(e, angles[..., i]), q)
+        turn = np.zeros(half.shape[:-1] + (4,))
+        turn[..., 0] = cos[..., i]
+        turn[..., 1 + i] = sin[..., i]
+        q = turn if q is None else multiply(turn, q)
     return q
 
 
