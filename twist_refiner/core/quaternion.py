@@ -261,13 +261,16 @@ def from_euler(angles: np.ndarray, order: str) -> np.ndarray:
     """
     half = 0.5 * np.asarray(angles, dtype=float)
     cos, sin = np.cos(half), np.sin(half)
-    q = None
-    for letter in order:
-        i = _AXIS_INDEX[letter]
-        turn = np.zeros(half.shape[:-1] + (4,))
-        turn[..., 0] = cos[..., i]
-        turn[..., 1 + i] = sin[..., i]
-        q = turn if q is None else multiply(turn, q)
+    i, j, k = (_AXIS_INDEX[c] for c in order)
+    # q = q_k ⊗ q_j ⊗ q_i written out; p is +1 when i, j, k run cyclically (X, Y, Z).
+    p = 1.0 if (j - i) % 3 == 1 else -1.0
+    ci, cj, ck = cos[..., i], cos[..., j], cos[..., k]
+    si, sj, sk = sin[..., i], sin[..., j], sin[..., k]
+    q = np.empty(half.shape[:-1] + (4,))
+    q[..., 0] = ck * cj * ci + p * sk * sj * si
+    q[..., 1 + i] = ck * cj * si - p * sk * sj * ci
+    q[..., 1 + j] = ck * sj * ci + p * sk * cj * si
+    q[..., 1 + k] = sk * cj * ci - p * ck * sj * si
     return q
 
 
