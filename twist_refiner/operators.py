@@ -6,7 +6,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty
 
-from . import anim_io, properties, refine, results
+from . import anim_io, preferences, properties, refine, results
 from .core import engine
 
 _SETTINGS = ("threshold", "estimator", "frame_range", "detect_only")
@@ -56,6 +56,7 @@ class ANIM_OT_refine_twist(bpy.types.Operator):
         return True
 
     def _fill_defaults(self, context: bpy.types.Context) -> None:
+        preferences.apply_defaults(context.scene, context)
         scene_settings = getattr(context.scene, "twist_refiner", None)
         if scene_settings is None:
             return

@@ -92,6 +92,19 @@ def test_new_scenes_take_the_preferences_defaults(preferences, tmp_path) -> None
     assert bpy.data.scenes["Second"].twist_refiner.estimator == "PAPER"
 
 
+@pytest.mark.cmu
+def test_the_operator_gives_a_new_scene_the_preferences_defaults(preferences, import_bvh, cmu_clip) -> None:
+    preferences.threshold, preferences.estimator = 90.0, "PAPER"
+    obj = import_bvh(cmu_clip("09_03"), frames=(2, 60))
+    scene = bpy.data.scenes.new("Added later")  # after load_post: its settings were never set
+    scene.collection.objects.link(obj)
+    with bpy.context.temp_override(scene=scene, object=obj, active_object=obj, selected_objects=[obj]):
+        assert bpy.ops.anim.refine_twist(detect_only=True) == {"FINISHED"}
+    results = obj.animation_data.action.twist_refiner_results
+    assert (results.threshold, results.estimator) == (90.0, "paper")
+    assert (scene.twist_refiner.threshold, scene.twist_refiner.estimator) == (90.0, "PAPER")
+
+
 def _run_child(space: str) -> dict:
     env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
     proc = subprocess.run(
