@@ -36,8 +36,14 @@ def main(argv=None) -> int:
         print(f"no .bvh files in {args.folder}", file=sys.stderr)
         return 2
     started = time.perf_counter()
-    full = experiment.run(paths, seeds=args.seeds, threshold=args.threshold)
-    trimmed = experiment.run(paths, seeds=args.seeds, threshold=args.threshold, protocols=("plain",), drop_first=1)
+    clips = experiment.load(paths)
+    full = experiment.run(clips, seeds=args.seeds, threshold=args.threshold)
+    trimmed = experiment.run(experiment.load(paths, drop_first=1), seeds=args.seeds, threshold=args.threshold, estimators=("paper",), protocols=("plain",))
+    rates = {
+        every: experiment.run(experiment.load(paths, every=every), seeds=args.seeds, threshold=args.threshold, estimators=("kinematic",), protocols=("plain",))
+        for every in (2, 4)
+    }
+    speeds = {e: experiment.throughput(clips, e) for e in engine.ESTIMATORS}
     elapsed = time.perf_counter() - started
 
     columns = [
@@ -47,6 +53,8 @@ def main(argv=None) -> int:
         ("kinematic", full["plain"]["kinematic"]),
         ("kinematic, natural", full["natural"]["kinematic"]),
         ("paper, natural", full["natural"]["paper"]),
+        ("kinematic, 60 fps", rates[2]["plain"]["kinematic"]),
+        ("kinematic, 30 fps", rates[4]["plain"]["kinematic"]),
     ]
     print(f"{len(paths)} clips from {args.folder}; seeds {args.seeds}; threshold {args.threshold:g} deg/s\n")
     header = "| metric | " + " | ".join(name for name, _ in columns) + " |"
@@ -85,9 +93,13 @@ def main(argv=None) -> int:
             s = getattr(tally, attr).summary()
             cells.append(f"{s['p99']:.3f} / {s['max']:.3f}")
         print(f"| {label} | " + " | ".join(cells) + " |")
-    cells = ["-"] + [f"{t.throughput() / 1e6:.2f} M" for _, t in columns[1:]]
-    print("| core throughput, chain-frames/s | " + " | ".join(cells) + " |")
-    print(f"\nfinished in {elapsed:.1f} s")
+    frames = sum(next(iter(c.rotations.values())).shape[0] for c in clips)
+    chain_frames = sum(len(c.chains) * next(iter(c.rotations.values())).shape[0] for c in clips)
+    print(
+        f"\nCore throughput (refine_chains on the {len(clips)} clean clips, {frames} frames, {chain_frames} chain-frames, "
+        "one core, best of 3): " + ", ".join(f"{e} {v / 1e6:.2f} M chain-frames/s" for e, v in speeds.items())
+    )
+    print(f"finished in {elapsed:.1f} s")
     return 0
 
 

@@ -82,7 +82,7 @@ def test_cmu_chains_are_the_papers_targets(cmu_paths):
 
 @pytest.mark.cmu
 def test_default_estimator_meets_the_accuracy_goals_on_cmu(cmu_paths):
-    result = experiment.run(cmu_paths, estimators=("kinematic",), protocols=("plain", "natural"), seeds=(0,))
+    result = experiment.run(experiment.load(cmu_paths), estimators=("kinematic",), protocols=("plain", "natural"), seeds=(0,))
     plain, natural = result["plain"]["kinematic"], result["natural"]["kinematic"]
     s = plain.overall.summary()
     assert s["fsr"] >= 99.5 and s["mae_after"] <= 1.0 and s["rmse_after"] <= 5.0, s
@@ -100,8 +100,8 @@ def test_paper_estimator_reproduces_the_published_method(cmu_paths):
     # With the T-pose frame the conversion adds taken out, the faithful Eq. 13 lands near
     # the published FSR 94.81% and MAE 8.91°; with it left in, the T-pose jump is taken
     # for an error and its offset is carried through the clip.
-    trimmed = experiment.run(cmu_paths, estimators=("paper",), protocols=("plain",), drop_first=1)["plain"]["paper"]
+    trimmed = experiment.run(experiment.load(cmu_paths, drop_first=1), estimators=("paper",), protocols=("plain",))["plain"]["paper"]
     s = trimmed.overall.summary()
     assert 90.0 <= s["fsr"] <= 99.0 and s["mae_after"] <= 10.0, s
-    full = experiment.run(cmu_paths[:20], estimators=("paper",), protocols=("plain",))["plain"]["paper"]
+    full = experiment.run(experiment.load(cmu_paths[:20]), estimators=("paper",), protocols=("plain",))["plain"]["paper"]
     assert full.clean.summary()["max"] > 10.0

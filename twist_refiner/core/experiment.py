@@ -77,12 +77,6 @@ class Tally:
     joints: dict[str, metrics.ErrorStats] = field(default_factory=dict)
     collateral: metrics.ChangeStats = field(default_factory=metrics.ChangeStats)
     clean: metrics.ChangeStats = field(default_factory=metrics.ChangeStats)
-    seconds: float = 0.0
-    chain_frames: int = 0
-
-    def throughput(self) -> float:
-        """Chain-frames per second through refine_chains."""
-        return self.chain_frames / self.seconds if self.seconds > 0 else float("nan")
 
 
 def _child_axes(skel: Skeleton) -> dict[Chain, np.ndarray]:
@@ -92,14 +86,6 @@ def _child_axes(skel: Skeleton) -> dict[Chain, np.ndarray]:
         own = geom.grandchild_dir if chain.grandchild is not None else geom.axis_in_child
         axes[chain] = own
     return axes
-
-
-def _timed_refine(tally: Tally, skel: Skeleton, rotations, settings):
-    start = time.perf_counter()
-    new, _ = engine.refine_chains(rotations, skel.chains, skel.geometries, fps=skel.fps, settings=settings)
-    tally.seconds += time.perf_counter() - start
-    tally.chain_frames += len(skel.chains) * next(iter(rotations.values())).shape[0]
-    return new
 
 
 def score_clip(
@@ -121,7 +107,7 @@ def score_clip(
     masks = synthetic.error_masks(errors, samples)
     for estimator, tally in tallies.items():
         settings = engine.RefineSettings(threshold=threshold, estimator=estimator)
-        refined = _timed_refine(tally, skel, corrupted, settings)
+        refined = engine.refine_chains(corrupted, skel.chains, skel.geometries, fps=skel.fps, settings=settings)[0]
         untouched = engine.refine_chains(truth, skel.chains, skel.geometries, fps=skel.fps, settings=settings)[0]
         for err in errors:
             span = slice(err.first, err.last + 1)
@@ -136,29 +122,44 @@ def score_clip(
             tally.clean.add(metrics.error_degrees(untouched[bone], truth[bone]))
 
 
+def throughput(skeletons: list[Skeleton], estimator: str = "kinematic", repeats: int = 3) -> float:
+    """Chain-frames per second of refine_chains over the clips, best of `repeats` passes."""
+    settings = engine.RefineSettings(estimator=estimator)
+    work = sum(len(s.chains) * next(iter(s.rotations.values())).shape[0] for s in skeletons)
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for s in skeletons:
+            engine.refine_chains(s.rotations, s.chains, s.geometries, fps=s.fps, settings=settings)
+        best = min(best, time.perf_counter() - start)
+    return work / best
+
+
+def load(paths, drop_first: int = 0, every: int = 1) -> list[Skeleton]:
+    """The clips as Skeletons. Unreadable clips raise.
+
+    drop_first: frames cut from the start (1 drops the T-pose frame that Hahne's CMU
+    release adds). every: keep every n-th frame, so 120 fps clips play at 60 or 30 fps.
+    """
+    skeletons = []
+    for path in paths:
+        skel = bvh_skeleton(bvh_io.read(path))
+        skel.rotations = {bone: q[drop_first::every] for bone, q in skel.rotations.items()}
+        skel.fps /= every
+        skeletons.append(skel)
+    return skeletons
+
+
 def run(
-    paths,
+    skeletons: list[Skeleton],
     *,
     estimators=engine.ESTIMATORS,
     protocols=PROTOCOLS,
     seeds=(0,),
     threshold: float = engine.DEFAULT_THRESHOLD,
-    drop_first: int = 0,
-    progress=None,
 ) -> dict[str, dict[str, Tally]]:
-    """protocol -> estimator -> Tally over every clip and seed. Unreadable clips raise.
-
-    drop_first: frames cut from the start of every clip before anything else (1 drops
-    the T-pose frame that Hahne's CMU release adds).
-    """
+    """protocol -> estimator -> Tally over every clip and seed."""
     results = {p: {e: Tally() for e in estimators} for p in protocols}
-    skeletons = []
-    for path in paths:
-        skel = bvh_skeleton(bvh_io.read(path))
-        skel.rotations = {bone: q[drop_first:] for bone, q in skel.rotations.items()}
-        skeletons.append(skel)
-        if progress:
-            progress(f"read {path}")
     for protocol in protocols:
         for seed in seeds:
             # One stream per protocol and seed: every estimator sees the same errors.
