@@ -1,9 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Speed of anim.refine_twist against a bare bulk read, write and update() of the same curves.
 
-A 31-bone CMU skeleton is keyed on every frame for 10,000 frames (smooth synthetic motion
-with injected twist errors), in an Euler (ZYX, as the BVH importer makes it) and a
-quaternion variant. Each repetition restores the twisted keys, then times side by side:
+A 31-bone CMU skeleton is keyed on every frame for 10,000 frames (smooth synthetic motion,
+clean or with injected twist errors at two loads), in an Euler (ZYX, as the BVH importer
+makes it) and a quaternion variant. Each repetition restores the twisted keys, then times side by side:
 
 - bare: foreach_get('co') of every rotation F-curve of the chain bones, foreach_set of the
   same arrays, and update() of those curves;
@@ -16,6 +16,7 @@ Run from the repository root with a bpy venv:
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import statistics
 import sys
@@ -37,7 +38,12 @@ from twist_refiner.core import engine, synthetic  # noqa: E402
 from twist_refiner.core import quaternion as Q  # noqa: E402
 
 
-def build(rotate_mode: str, frames: int, rng: np.random.Generator) -> bpy.types.Object:
+LOADS = {"none": None, "paper": {"targets": 2, "intervals": (2, 5)}, "heavy": {"targets": 4, "intervals": (20, 40)}}
+"""Injected errors: none (a clean take), the paper's protocol (2 joints, 2-5 intervals
+each), and heavy (4 joints, 20-40 intervals each)."""
+
+
+def build(rotate_mode: str, frames: int, rng: np.random.Generator, load: str) -> bpy.types.Object:
     """The CMU skeleton with every bone's rotation keyed on `frames` frames, LINEAR."""
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
     bpy.ops.import_anim.bvh(filepath=str(CLIP), rotate_mode=rotate_mode, update_scene_fps=True)
@@ -53,7 +59,8 @@ def build(rotate_mode: str, frames: int, rng: np.random.Generator) -> bpy.types.
         rotations[pb.name] = q
     chains = rig_chains.chains_for_object(obj)
     geometries = rig.chain_geometries(obj.data, chains)
-    rotations, _errors = synthetic.inject_level_shifts(rotations, chains, geometries, rng, targets=4, intervals=(20, 40))
+    if LOADS[load] is not None:
+        rotations, _errors = synthetic.inject_level_shifts(rotations, chains, geometries, rng, **LOADS[load])
     channels = anim_io.channels_for(obj)
     for pb in obj.pose.bones:
         prop, n = action_data.rotation_path(pb.rotation_mode)
@@ -149,9 +156,9 @@ def main() -> None:
     twist_refiner.register()
     try:
         print(f"Blender {bpy.app.version_string}, {args.frames} frames, 31 bones, {args.repeat} repetitions (median)")
-        print(f"{'variant':<11} {'curves':>6} {'keys':>8} {'bare s':>8} {'operator s':>10} {'ratio':>6} {'engine s':>8}  summary")
-        for variant, mode in (("Euler ZYX", "NATIVE"), ("Quaternion", "QUATERNION")):
-            obj = build(mode, args.frames, np.random.default_rng(1))
+        print(f"{'variant':<11} {'errors':<6} {'curves':>6} {'keys':>8} {'bare s':>8} {'operator s':>10} {'ratio':>6} {'engine s':>8}  summary")
+        for (variant, mode), load in itertools.product((("Euler ZYX", "NATIVE"), ("Quaternion", "QUATERNION")), LOADS):
+            obj = build(mode, args.frames, np.random.default_rng(1), load)
             curves = chain_curves(obj)
             saved = save_keys(curves)
             bare_t, op_t, engine_t = [], [], []
@@ -166,7 +173,7 @@ def main() -> None:
                 curves = chain_curves(obj)
             b, o, e = (statistics.median(t) for t in (bare_t, op_t, engine_t))
             keys = sum(len(c) for c in saved) // 2
-            print(f"{variant:<11} {len(curves):>6} {keys:>8} {b:>8.3f} {o:>10.3f} {o / b:>6.2f} {e:>8.3f}  {summary}")
+            print(f"{variant:<11} {load:<6} {len(curves):>6} {keys:>8} {b:>8.3f} {o:>10.3f} {o / b:>6.2f} {e:>8.3f}  {summary}")
     finally:
         twist_refiner.unregister()
 
