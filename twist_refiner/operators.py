@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty
+from bpy.props import BoolProperty, EnumProperty
 
 from . import anim_io, preferences, properties, refine, results
 from .core import engine
@@ -21,15 +21,7 @@ class ANIM_OT_refine_twist(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     # SKIP_SAVE: a value the caller did not pass comes from the scene settings, not the last run.
-    threshold: FloatProperty(
-        name="Threshold",
-        description=properties.THRESHOLD_DESCRIPTION,
-        default=engine.DEFAULT_THRESHOLD,
-        min=1.0,
-        soft_max=1000.0,
-        precision=0,
-        options={"SKIP_SAVE"},
-    )
+    threshold: properties.threshold_property(options={"SKIP_SAVE"})
     estimator: EnumProperty(name="Estimator", items=properties.ESTIMATOR_ITEMS, default="KINEMATIC", options={"SKIP_SAVE"})
     frame_range: EnumProperty(name="Frame Range", items=properties.FRAME_RANGE_ITEMS, default="ACTION", options={"SKIP_SAVE"})
     detect_only: BoolProperty(

@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import bpy
 from bpy.app.handlers import persistent
-from bpy.props import EnumProperty, FloatProperty
+from bpy.props import EnumProperty
 
 from . import properties
-from .core import engine
 
 _DEFAULTED = ("threshold", "estimator")
 
@@ -24,14 +23,7 @@ class TwistRefinerPreferences(bpy.types.AddonPreferences):
 
     bl_idname = __package__
 
-    threshold: FloatProperty(
-        name="Default Threshold",
-        description=properties.THRESHOLD_DESCRIPTION,
-        default=engine.DEFAULT_THRESHOLD,
-        min=1.0,
-        soft_max=1000.0,
-        precision=0,
-    )
+    threshold: properties.threshold_property("Default Threshold")
     estimator: EnumProperty(name="Default Estimator", items=properties.ESTIMATOR_ITEMS, default="KINEMATIC")
 
     def draw(self, context: bpy.types.Context) -> None:

@@ -46,6 +46,19 @@ THRESHOLD_DESCRIPTION = (
 )
 
 
+def threshold_property(name: str = "Threshold", **options):
+    """The threshold as the scene settings, the operator and the preferences offer it."""
+    return FloatProperty(
+        name=name,
+        description=THRESHOLD_DESCRIPTION,
+        default=engine.DEFAULT_THRESHOLD,
+        min=1.0,
+        soft_max=1000.0,
+        precision=0,
+        **options,
+    )
+
+
 def estimator_key(enum_value: str) -> str:
     """The engine's estimator name for a UI enum value."""
     return enum_value.lower()
@@ -54,14 +67,7 @@ def estimator_key(enum_value: str) -> str:
 class TwistRefinerSettings(bpy.types.PropertyGroup):
     """Per-scene tool settings shown in the panel and used as operator defaults."""
 
-    threshold: FloatProperty(
-        name="Threshold",
-        description=THRESHOLD_DESCRIPTION,
-        default=engine.DEFAULT_THRESHOLD,
-        min=1.0,
-        soft_max=1000.0,
-        precision=0,
-    )
+    threshold: threshold_property()
     estimator: EnumProperty(name="Estimator", items=ESTIMATOR_ITEMS, default="KINEMATIC")
     frame_range: EnumProperty(name="Frame Range", items=FRAME_RANGE_ITEMS, default="ACTION")
     max_interval: FloatProperty(
