@@ -323,16 +323,28 @@ def _write_attrs(kp, arrays: dict[str, np.ndarray]) -> None:
         kp.foreach_set(name, np.ascontiguousarray(arr).ravel())
 
 
+_FEW_KEYS = 64
+"""Up to this many changed keys, their handle types are read one by one: cheaper than
+reading the whole curve's in bulk."""
+
+
+def _automatic_handles(kp, rows: np.ndarray) -> bool:
+    """True when every key in `rows` has automatic handles on both sides."""
+    if len(rows) <= _FEW_KEYS:
+        auto = ("AUTO", "AUTO_CLAMPED")
+        return all(kp[i].handle_left_type in auto and kp[i].handle_right_type in auto for i in rows.tolist())
+    types = _read_attrs(kp, ("handle_left_type", "handle_right_type"))
+    return all(np.isin(t[rows], _AUTO_HANDLES).all() for t in types.values())
+
+
 def _modified_arrays(w: CurveWrite) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """(saved, new) attribute arrays of an existing curve after applying `w`."""
     kp = w.curve.fcurve.keyframe_points
-    if not len(w.add_frames):
-        types = _read_attrs(kp, ("handle_left_type", "handle_right_type"))
-        if all(np.isin(t[w.rows], _AUTO_HANDLES).all() for t in types.values()):
-            # update() recomputes automatic handles from the keys: only 'co' needs writing.
-            co = w.curve.co.copy()
-            co[w.rows, 1] = w.row_values
-            return {"co": w.curve.co}, {"co": co}
+    if not len(w.add_frames) and _automatic_handles(kp, w.rows):
+        # update() recomputes automatic handles from the keys: only 'co' needs writing.
+        co = w.curve.co.copy()
+        co[w.rows, 1] = w.row_values
+        return {"co": w.curve.co}, {"co": co}
     names = _KEY_ATTRS if len(w.add_frames) else ("handle_left", "handle_right")
     saved = _read_attrs(kp, [name for name in names if name != "co"])
     saved["co"] = w.curve.co

@@ -24,9 +24,10 @@ class RigError(ValueError):
     """The armature cannot provide the geometry a chain needs."""
 
 
-def _matrix(m) -> np.ndarray:
+def _rotation(bone: bpy.types.Bone) -> np.ndarray:
+    """The rest rotation of a bone in armature space (matrix_local is rigid)."""
     # np.array(Matrix) is float32 on 5.0 and float64 on 4.x: pin float64.
-    return np.array(m, dtype=float)
+    return np.array(bone.matrix_local, dtype=float)[:3, :3]
 
 
 def chain_geometry(armature: bpy.types.Armature, chain: Chain) -> ChainGeometry:
@@ -37,24 +38,24 @@ def chain_geometry(armature: bpy.types.Armature, chain: Chain) -> ChainGeometry:
         raise RigError(f'Armature "{armature.name}" has no bone named {", ".join(repr(m) for m in missing)}')
     parent = bones[chain.parent]
     child = bones[chain.child]
-    p_inv = np.linalg.inv(_matrix(parent.matrix_local))
-    c_mat = _matrix(child.matrix_local)
+    # Inverse rotations by transposing: np.linalg.inv goes through LAPACK, which costs
+    # about a millisecond per call with the numpy that Blender 4.5 and 5.0 pin.
+    p_rot, c_rot = _rotation(parent), _rotation(child)
     p_head = np.array(parent.head_local, dtype=float)
     c_head = np.array(child.head_local, dtype=float)
 
-    to_child = p_inv[:3, :3] @ (c_head - p_head)
+    to_child = p_rot.T @ (c_head - p_head)
     if np.linalg.norm(to_child) < _MIN_LENGTH:
         raise RigError(
             f'Chain {chain.parent} > {chain.child}: the head of "{chain.child}" is at the head of '
             f'"{chain.parent}", so there is no twist axis; pick a child that starts away from the parent'
         )
     axis = Q.normalize_vector(to_child)
-    child_rest = Q.from_matrix((p_inv @ c_mat)[:3, :3])
+    child_rest = Q.from_matrix(p_rot.T @ c_rot)
 
     grandchild_dir = np.array([0.0, 1.0, 0.0])
     if chain.grandchild:
-        c_inv = np.linalg.inv(c_mat)
-        to_gc = c_inv[:3, :3] @ (np.array(bones[chain.grandchild].head_local, dtype=float) - c_head)
+        to_gc = c_rot.T @ (np.array(bones[chain.grandchild].head_local, dtype=float) - c_head)
         if np.linalg.norm(to_gc) >= _MIN_LENGTH:
             grandchild_dir = Q.normalize_vector(to_gc)
     return ChainGeometry(axis=axis, child_rest=child_rest, grandchild_dir=grandchild_dir)

@@ -458,8 +458,9 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
     rotations: bone name -> (T, 4). geometries: Chain -> ChainGeometry. keep: optional
     Chain -> list of (first, last) sample ranges. Returns (new rotations, Chain -> ChainResult).
 
-    The kinematic signals and jumps of every chain are found in one vectorized pass; a
-    chain is looked at again only if an earlier chain's correction changed its bones.
+    The kinematic signals and jumps of every chain are found in one vectorized pass; where
+    an earlier chain's correction changed a chain's bones, only the steps next to the
+    changed frames are computed again.
     """
     tau, max_len = _checked_settings(settings, fps)
     current = dict(rotations)
@@ -470,7 +471,7 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
         raise ValueError("every bone must have the same number of samples")
     geoms = {chain: _normalized(geometries[chain]) for chain in chains}
 
-    batch = None
+    signals = batch = None
     if settings.estimator == "kinematic" and chains:
         stacked = ChainGeometry(
             np.stack([geoms[c].axis for c in chains])[:, None, :], np.stack([geoms[c].child_rest for c in chains])
@@ -478,12 +479,26 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
         parents = np.stack([current[c.parent] for c in chains])
         children = np.stack([current[c.child] for c in chains])
         if parents.shape[1] >= 3:
-            batch = _find_jumps(*kinematic_changes(parents, children, stacked), tau)
+            signals = kinematic_changes(parents, children, stacked)
+            batch = _find_jumps(*signals, tau)
 
-    changed: set[str] = set()
+    moved: dict[str, np.ndarray] = {}  # bone -> frames an earlier chain's correction changed
     results = {}
     for k, chain in enumerate(chains):
-        fresh = batch is not None and not ({chain.parent, chain.child} & changed)
+        jumps = None
+        if batch is not None:
+            hit = [moved[b] for b in (chain.parent, chain.child) if b in moved]
+            if hit:
+                # Bring this chain's signals up to date on the steps next to changed frames only.
+                frames = np.logical_or.reduce(hit)
+                steps = np.flatnonzero(frames[:-1] | frames[1:])
+                pairs = np.stack((steps, steps + 1), axis=1)
+                patch = kinematic_changes(current[chain.parent][pairs], current[chain.child][pairs], geoms[chain])
+                for signal, values in zip(signals, patch):
+                    signal[k, steps] = values[:, 0]
+                jumps = _find_jumps(*(signal[k] for signal in signals), tau)[0]
+            else:
+                jumps = batch[k]
         result = _refine(
             current[chain.parent],
             current[chain.child],
@@ -492,10 +507,12 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
             max_len,
             settings.estimator,
             None if keep is None else keep.get(chain, []),
-            batch[k] if fresh else None,
+            jumps,
         )
-        if np.any(result.offset):
-            changed.update((chain.parent, chain.child))
+        changed = result.offset != 0.0
+        if changed.any():
+            for bone in (chain.parent, chain.child):
+                moved[bone] = moved[bone] | changed if bone in moved else changed
         current[chain.parent] = result.parent
         current[chain.child] = result.child
         results[chain] = result
