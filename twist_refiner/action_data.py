@@ -65,7 +65,7 @@ def to_quaternions(mode: str, values: np.ndarray) -> np.ndarray:
     if mode == "QUATERNION":
         return Q.normalize(values)
     if mode == "AXIS_ANGLE":
-        return Q.from_axis_angle(values[:, 1:], values[:, 0])
+        return Q.normalize(Q.from_axis_angle(values[:, 1:], values[:, 0]))  # a zero axis means no rotation
     return Q.from_euler(values, mode)
 
 
@@ -200,6 +200,17 @@ def lock_problem(pose_bone: bpy.types.PoseBone) -> str | None:
         f'Bone "{pose_bone.name}" has locked rotation channels ({", ".join(locked)}); a twist '
         f"correction changes them: unlock them or disable the chain"
     )
+
+
+def leaves_rest(channels: anim_io.ActionChannels, pose_bone: bpy.types.PoseBone) -> bool:
+    """True when the bone can rotate away from its rest pose: rotation curves, or a pose
+    rotation that is not the identity."""
+    prop, n = rotation_path(pose_bone.rotation_mode)
+    data_path = pose_bone.path_from_id(prop)
+    if any(channels.find(data_path, i) is not None for i in range(n)):
+        return True
+    static = to_quaternions(pose_bone.rotation_mode, np.array(getattr(pose_bone, prop), dtype=float)[None])
+    return bool(Q.rotation_angle(static)[0] > CHANGE_EPS)
 
 
 def read_bone(

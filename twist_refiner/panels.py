@@ -15,7 +15,7 @@ import bpy
 import numpy as np
 from bpy.props import EnumProperty
 
-from . import anim_io, rig_chains
+from . import anim_io, rig, rig_chains
 
 EDITORS = (("VIEW3D", "VIEW_3D"), ("GRAPH", "GRAPH_EDITOR"), ("DOPESHEET", "DOPESHEET_EDITOR"))
 """(class name prefix, space type) of the editors whose sidebar gets the tab."""
@@ -67,7 +67,7 @@ class TWIST_UL_chains(bpy.types.UIList):
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0, flt_flag=0):
         row = layout.row(align=True)
         row.prop(item, "enabled", text="")
-        problem = rig_chains.chain_problem(data.id_data, item.parent, item.child, item.grandchild)
+        problem = rig.chain_problem(data.id_data, item.parent, item.child, item.grandchild)
         text = f"{item.parent or '?'} > {item.child or '?'}" + (f" > {item.grandchild}" if item.grandchild else "")
         row.label(text=text, icon="ERROR" if problem else "BONE_DATA")
 

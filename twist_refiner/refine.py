@@ -133,6 +133,18 @@ def refine_object(
         raise RefineError(f'Action "{action.name}" has no rotation curves on the chain bones ({names})')
     if skipped:
         warn("Skipped chains without rotation keys: " + ", ".join(f"{c.parent} > {c.child}" for c in skipped))
+    # The compensation holds the child across the bones between it and the parent only
+    # while they keep their rest pose: a chain over a rotating twist bone is left alone.
+    moving = {
+        c: [b for b in rig.between(obj.data, c.parent, c.child) if action_data.leaves_rest(channels, obj.pose.bones[b])]
+        for c in used
+    }
+    for chain, names in moving.items():
+        if names:
+            warn(f"Skipped chain {chain.parent} > {chain.child}: " + ", ".join(f'"{n}"' for n in names) + " between them rotates")
+    used = [c for c in used if not moving[c]]
+    if not used:
+        raise RefineError("Every chain spans a rotating bone between parent and child; pick direct children in the Twist panel")
     bones = list(dict.fromkeys(n for c in used for n in (c.parent, c.child)))
     for name in bones:
         if keys[name].filled:

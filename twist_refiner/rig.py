@@ -30,12 +30,42 @@ def _rotation(bone: bpy.types.Bone) -> np.ndarray:
     return np.array(bone.matrix_local, dtype=float)[:3, :3]
 
 
-def chain_geometry(armature: bpy.types.Armature, chain: Chain) -> ChainGeometry:
-    """The rest geometry of `chain` on `armature`; raises RigError with a clear message."""
+def chain_problem(armature: bpy.types.Armature, parent: str, child: str, grandchild: str = "") -> str | None:
+    """Why a chain cannot be refined on this armature, or None when it can."""
     bones = armature.bones
-    missing = [name for name in (chain.parent, chain.child, chain.grandchild) if name and bones.get(name) is None]
+    if not parent or not child:
+        return "Chain needs a parent and a child bone"
+    missing = [name for name in (parent, child, grandchild) if name and name not in bones]
     if missing:
-        raise RigError(f'Armature "{armature.name}" has no bone named {", ".join(repr(m) for m in missing)}')
+        return f'Armature "{armature.name}" has no bone named ' + ", ".join(f'"{n}"' for n in missing)
+    if parent == child:
+        return f'"{parent}" is both parent and child'
+    if between(armature, parent, child) is None:
+        return f'"{child}" is not below "{parent}" in the hierarchy'
+    return None
+
+
+def between(armature: bpy.types.Armature, parent: str, child: str) -> list[str] | None:
+    """The bones strictly between `parent` and `child` (twist helpers, say); None when
+    `child` is not below `parent`."""
+    names = []
+    bone = armature.bones[child].parent
+    while bone is not None and bone.name != parent:
+        names.append(bone.name)
+        bone = bone.parent
+    return names if bone is not None else None
+
+
+def chain_geometry(armature: bpy.types.Armature, chain: Chain) -> ChainGeometry:
+    """The rest geometry of `chain` on `armature`; raises RigError with a clear message.
+
+    The child's rest orientation is taken relative to the parent across any bones in
+    between, so the compensation is exact only while those bones do not rotate.
+    """
+    problem = chain_problem(armature, chain.parent, chain.child, chain.grandchild or "")
+    if problem:
+        raise RigError(f"Chain {chain.parent} > {chain.child}: {problem}")
+    bones = armature.bones
     parent = bones[chain.parent]
     child = bones[chain.child]
     # Inverse rotations by transposing: np.linalg.inv goes through LAPACK, which costs

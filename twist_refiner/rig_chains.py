@@ -12,6 +12,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
+from . import rig
 from .core.chains import BoneRecord, Chain, ChainDetection, detect_chains
 
 
@@ -77,24 +78,6 @@ def ensure_stored(armature: bpy.types.Armature) -> None:
         reset_chains(armature)
 
 
-def chain_problem(armature: bpy.types.Armature, parent: str, child: str, grandchild: str = "") -> str | None:
-    """Why a chain cannot be refined on this armature, or None when it can."""
-    bones = armature.bones
-    if not parent or not child:
-        return "Chain needs a parent and a child bone"
-    missing = [name for name in (parent, child, grandchild) if name and name not in bones]
-    if missing:
-        return f'Armature "{armature.name}" has no bone named ' + ", ".join(f'"{n}"' for n in missing)
-    if parent == child:
-        return f'"{parent}" is both parent and child'
-    ancestor = bones[child].parent
-    while ancestor is not None and ancestor.name != parent:
-        ancestor = ancestor.parent
-    if ancestor is None:
-        return f'"{child}" is not below "{parent}" in the hierarchy'
-    return None
-
-
 def chain_problems(armature: bpy.types.Armature) -> list[str]:
     """Problems of the stored, enabled chains (empty when the set is automatic or sound)."""
     if not armature.twist_refiner_chains.initialized:
@@ -102,7 +85,7 @@ def chain_problems(armature: bpy.types.Armature) -> list[str]:
     problems = []
     for item in armature.twist_refiner_chains.chains:
         if item.enabled:
-            problem = chain_problem(armature, item.parent, item.child, item.grandchild)
+            problem = rig.chain_problem(armature, item.parent, item.child, item.grandchild)
             if problem:
                 problems.append(problem)
     return problems

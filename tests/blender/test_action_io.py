@@ -190,8 +190,10 @@ def test_chain_axis_is_the_direction_to_the_child_not_the_tail(clean_file) -> No
 
 def test_chain_geometry_errors(import_bvh, cmu_clip) -> None:
     obj = import_bvh(cmu_clip("09_03"), frames=(2, 11))
-    with pytest.raises(rig.RigError, match="no bone named 'Nope'"):
+    with pytest.raises(rig.RigError, match='no bone named "Nope"'):
         rig.chain_geometry(obj.data, Chain("Nope", "LeftArm"))
+    with pytest.raises(rig.RigError, match='"RightArm" is not below "LeftArm"'):
+        rig.chain_geometry(obj.data, Chain("LeftArm", "RightArm"))
     # LeftShoulder's head is at Spine1's head in CMU files.
     with pytest.raises(rig.RigError, match="no twist axis"):
         rig.chain_geometry(obj.data, Chain("Spine1", "LeftShoulder"))

@@ -294,7 +294,29 @@ def test_no_rotation_curves_on_the_chain_bones(clip) -> None:
 def test_missing_chain_bones(clip) -> None:
     obj = clip()
     rig_chains.fill(obj.data, [ARM, Chain("LeftArm", "NoSuchBone")])
-    _expect_error(obj, "has no bone named 'NoSuchBone'")
+    _expect_error(obj, 'Chain LeftArm > NoSuchBone: Armature ".*" has no bone named "NoSuchBone"')
+
+
+def test_chain_whose_child_is_not_below_its_parent(clip) -> None:
+    obj = clip()
+    rig_chains.fill(obj.data, [ARM, Chain("LeftArm", "RightArm")])
+    _expect_error(obj, '"RightArm" is not below "LeftArm" in the hierarchy')
+
+
+def test_chains_over_a_rotating_bone_between_are_skipped(twisted) -> None:
+    from twist_refiner import refine
+
+    obj, _clean = twisted()
+    # LeftForeArm lies between LeftArm and LeftHand and is animated: compensating LeftHand
+    # alone would move it, so that chain is left out and said so.
+    rig_chains.fill(obj.data, [Chain("LeftArm", "LeftHand")])
+    before = snapshot(obj)
+    _expect_error(obj, "Every chain spans a rotating bone between parent and child")
+    assert_same(before, snapshot(obj))
+    rig_chains.fill(obj.data, [Chain("LeftArm", "LeftHand"), ARM])
+    summary = refine.refine_object(obj, settings=engine.RefineSettings())
+    assert 'Skipped chain LeftArm > LeftHand: "LeftForeArm" between them rotates' in summary.warnings
+    assert [iv.bone for ivs in summary.intervals.values() for iv in ivs] == ["LeftArm"]
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
