@@ -232,3 +232,26 @@ def test_with_twist_errors_does_not_touch_the_input():
     before = copy.deepcopy(clean.motion)
     sample.with_twist_errors(clean, np.random.default_rng(1))
     assert np.array_equal(clean.motion, before)
+
+
+def test_joint_names_with_spaces_and_lowercase_keywords():
+    # 3ds Max Biped exports "Bip01 L Thigh"; Blender's importer names that bone Bip01_L_Thigh.
+    text = (
+        "hierarchy\nroot Bip01 Pelvis\n{\n  offset 0 0 0\n  channels 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
+        "  joint Bip01 L Thigh\n  {\n    offset 1 0 0\n    channels 3 Zrotation Xrotation Yrotation\n"
+        "    End Site\n    {\n      OFFSET 0 -1 0\n    }\n  }\n}\n"
+        "Motion\nFrames: 2\nFrame Time: 0.033333\n0 0 0 0 0 0 10 20 30\n0 0 0 0 0 0 11 21 31\n"
+    )
+    clip = B.parse(text)
+    assert [j.name for j in clip.joints] == ["Bip01_Pelvis", "Bip01_L_Thigh"]
+    assert clip.frame_count == 2 and clip.joints[1].end_site.tolist() == [0.0, -1.0, 0.0]
+    assert B.dumps(clip) == text
+
+
+def test_motion_is_found_as_a_line_of_its_own():
+    text = (
+        "HIERARCHY\nROOT MOTION_root\n{\n\tOFFSET 0 0 0\n\tCHANNELS 3 Zrotation Xrotation Yrotation\n"
+        "\tEnd Site\n\t{\n\t\tOFFSET 0 1 0\n\t}\n}\nMOTION\nFrames: 1\nFrame Time: 0.01\n1 2 3\n"
+    )
+    clip = B.parse(text)
+    assert clip.joints[0].name == "MOTION_root" and clip.motion.tolist() == [[1.0, 2.0, 3.0]]

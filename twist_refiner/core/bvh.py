@@ -38,7 +38,6 @@ class BVH:
     joints: list[Joint]
     frame_time: float
     motion: np.ndarray  # (frames, channels), as in the file
-    header_text: str = field(default="", repr=False)  # the HIERARCHY section verbatim
     source: str = field(default="", repr=False)  # the whole text as read ("" for a made-up clip)
 
     @property
@@ -86,22 +85,30 @@ class BVH:
 
 def parse(text: str) -> BVH:
     """Parse BVH text. Raises BVHError with the reason on malformed input."""
-    head, sep, motion_text = text.partition("MOTION")
-    if not sep or "HIERARCHY" not in head:
+    motion = _MOTION.search(text)
+    head = text[: motion.start()] if motion else ""
+    tokens = []
+    for line in head.splitlines():
+        words = line.split()
+        if len(words) > 2 and words[0].lower() in ("root", "joint"):
+            words = [words[0], "_".join(words[1:])]  # "Bip01 L Thigh" -> Bip01_L_Thigh, as Blender names the bone
+        tokens += words
+    keywords = [t.lower() for t in tokens]
+    if motion is None or "hierarchy" not in keywords:
         raise BVHError("no HIERARCHY and MOTION sections")
-    tokens = head.split()
+    motion_text = text[motion.end() :]
     joints: list[Joint] = []
     stack: list[int] = []
     pending_end = False
     channel_count = 0
-    i = tokens.index("HIERARCHY") + 1
+    i = keywords.index("hierarchy") + 1
     try:
         while i < len(tokens):
-            tok = tokens[i]
-            if tok in ("ROOT", "JOINT"):
+            tok = keywords[i]
+            if tok in ("root", "joint"):
                 joints.append(Joint(tokens[i + 1], stack[-1] if stack else -1, np.zeros(3), [], channel_count))
                 i += 2
-            elif tok == "End":
+            elif tok == "end":
                 pending_end = True
                 i += 2
             elif tok == "{":
@@ -111,21 +118,21 @@ def parse(text: str) -> BVH:
                 stack.pop()
                 pending_end = False if not stack or stack[-1] != -2 else pending_end
                 i += 1
-            elif tok == "OFFSET":
+            elif tok == "offset":
                 offset = np.array([float(t) for t in tokens[i + 1 : i + 4]])
                 if stack and stack[-1] == -2:
                     joints[stack[-2]].end_site = offset
                 else:
                     joints[-1].offset = offset
                 i += 4
-            elif tok == "CHANNELS":
+            elif tok == "channels":
                 n = int(tokens[i + 1])
                 joints[-1].channels = tokens[i + 2 : i + 2 + n]
                 joints[-1].channel_start = channel_count
                 channel_count += n
                 i += 2 + n
             else:
-                raise BVHError(f"unexpected token {tok!r} in HIERARCHY")
+                raise BVHError(f"unexpected token {tokens[i]!r} in HIERARCHY")
     except (IndexError, ValueError) as exc:
         raise BVHError(f"malformed HIERARCHY: {exc}") from exc
     if not joints or stack:
@@ -140,7 +147,7 @@ def parse(text: str) -> BVH:
         raise BVHError(f"malformed MOTION header or values: {exc}") from exc
     if frames < 0 or channel_count == 0 or values.size != frames * channel_count:
         raise BVHError(f"MOTION holds {values.size} values, expected {frames} frames x {channel_count} channels")
-    return BVH(joints, frame_time, values.reshape(frames, channel_count), head.rstrip() + "\n", text)
+    return BVH(joints, frame_time, values.reshape(frames, channel_count), text)
 
 
 def read(path) -> BVH:
@@ -157,6 +164,9 @@ def read(path) -> BVH:
 
 DEFAULT_DECIMALS = 6
 """Decimals for a clip that has no text of its own, or whose values are all integers."""
+
+_MOTION = re.compile(r"^[ \t]*MOTION[ \t]*(?=\r?$)", re.M | re.I)
+"""The MOTION keyword on a line of its own (a joint may be called "MOTION_capture")."""
 
 _LINE = re.compile(r"\s*[^\r\n]*(?:\r\n|\r|\n|$)")
 _FRACTION = re.compile(r"\.(\d+)")
@@ -218,7 +228,7 @@ def dumps(bvh: BVH, columns: Iterable[int] | None = None, decimals: int | None =
 
 def _motion_values_start(text: str) -> int:
     """Offset of the first motion value: after MOTION and its Frames and Frame Time lines."""
-    pos = text.index("MOTION") + len("MOTION")
+    pos = _MOTION.search(text).end()
     for _ in range(2):
         pos = _LINE.match(text, pos).end()
     return pos
