@@ -524,7 +524,11 @@ def process(item: Item, options: Options) -> dict:
                     detect_only=options.detect_only,
                 )
             except refine.RefineError as exc:
-                raise FileError(f'"{obj.name}": {exc}') from None
+                if len(armatures) == 1:
+                    raise FileError(f'"{obj.name}": {exc}') from None
+                # One armature of a .blend that cannot be refined leaves the others to be.
+                entry["skipped"] = str(exc)
+                continue
             ivs = [iv for c in chains for iv in summary.intervals.get(c, [])]
             entry["intervals"] = [_interval_json(iv) for iv in ivs]
             entry["bones_changed"] = list(summary.bones_changed)
@@ -538,7 +542,8 @@ def process(item: Item, options: Options) -> dict:
             refined.append((obj, summary))
         record["seconds"]["engine"] = time.perf_counter() - t0
         if not refined:
-            raise FileError("no armature has recognizable joint chains (bone names unknown; pass --chains FILE.json)")
+            reasons = "; ".join(f'"{e["object"]}": {e["skipped"]}' for e in record["armatures"])
+            raise FileError(f"no armature could be refined ({reasons})")
 
         counts = record["counts"]
         counts["armatures"] = len(refined)
@@ -774,6 +779,8 @@ def run(argv: list[str], prog: str = "twist_refiner/batch.py") -> int:
         if worker is not None:
             return _worker(worker)
         return _run(parser, args)
+    except SystemExit as exc:  # parser.error() on a bad value: a return code, also under `blender -c`
+        return EXIT_USAGE if exc.code else EXIT_OK
     except KeyboardInterrupt:
         print("Interrupted: no partial output files were left.", file=sys.stderr)
         return EXIT_INTERRUPTED

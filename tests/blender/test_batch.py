@@ -372,9 +372,30 @@ def test_blend_round_trip_keeps_the_scene_and_runs_no_scripts(import_bvh, tmp_pa
         assert err[~mask].max() < 0.01, name
 
 
-def test_cli_command_is_registered(addon):
+def test_blend_with_one_armature_that_cannot_be_refined(import_bvh, tmp_path):
+    arm, _clean, _errors = build_scene(import_bvh, tmp_path, seed=6)
+    other = arm.copy()
+    other.name = "Unkeyed"
+    other.animation_data.action = bpy.data.actions.new("only_location")
+    bpy.context.scene.collection.objects.link(other)
+    other.pose.bones["Hips"].keyframe_insert("location", frame=1)
+    src, out_dir, report = tmp_path / "two.blend", tmp_path / "out", tmp_path / "r.json"
+    bpy.ops.wm.save_as_mainfile(filepath=str(src), copy=True)
+
+    result = run_batch(src, "--output", out_dir, "--report", report)
+    assert result.returncode == 0, result.stdout + result.stderr
+    (entry,) = json.loads(report.read_text())["files"]
+    by_name = {a["object"]: a for a in entry["armatures"]}
+    assert "no rotation curves on the chain bones" in by_name["Unkeyed"]["skipped"]
+    assert by_name[arm.name]["intervals"] and (out_dir / "two.blend").is_file()
+
+
+def test_cli_command_is_registered(addon, tmp_path):
     from twist_refiner import batch
 
     assert batch._cli_handle is not None  # `blender -c twist_refiner` reaches batch.run
     assert batch._cli_execute(["--help"]) == 0
     assert batch._cli_execute(["--jobs"]) == 2
+    clip = sample_file(tmp_path / "a.bvh", seconds=0.5)
+    # Values the parser accepts but the run refuses also come back as a return code.
+    assert batch._cli_execute([str(clip), "--output", str(tmp_path / "o"), "--jobs", "0"]) == 2
