@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """Throughput of the headless batch: files and frames per second for --jobs 1 and --jobs 2.
 
     .venvs/bpy45/bin/python benchmarks/batch_speed.py [--limit N] [--jobs 1 2] [--clean]

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """The paper's experiment on a folder of BVH clips, side by side with the published figures.
 
     python benchmarks/experiment.py [FOLDER] [--seeds 0 1 2] [--threshold 120]

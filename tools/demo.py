@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """The main job on the built-in example: make a clip, break it, refine it headlessly, compare.
 
     make demo                      (runs .venvs/bpy45/bin/python tools/demo.py)

@@ -20,7 +20,7 @@ def _poll_armature(cls, context: bpy.types.Context, *, needs_chains: bool = Fals
         message = f'Armature "{obj.data.name}" is linked; its chains cannot be edited here'
     elif needs_chains and not len(obj.data.twist_refiner_chains.chains):
         message = "No stored chain to remove"
-    if message is not None and hasattr(cls, "poll_message_set"):
+    if message is not None:
         cls.poll_message_set(message)
     return message is None
 

@@ -22,7 +22,7 @@ class ANIM_OT_refine_twist(bpy.types.Operator):
 
     # SKIP_SAVE: a value the caller did not pass comes from the scene settings, not the last run.
     threshold: properties.threshold_property(options={"SKIP_SAVE"})
-    estimator: EnumProperty(name="Estimator", items=properties.ESTIMATOR_ITEMS, default="KINEMATIC", options={"SKIP_SAVE"})
+    estimator: properties.estimator_property(options={"SKIP_SAVE"})
     frame_range: EnumProperty(name="Frame Range", items=properties.FRAME_RANGE_ITEMS, default="ACTION", options={"SKIP_SAVE"})
     detect_only: BoolProperty(
         name="Detect Only",
@@ -42,8 +42,7 @@ class ANIM_OT_refine_twist(bpy.types.Operator):
         elif anim_io.assigned_action(obj)[0] is None:
             message = "The armature has no animation data or no action"
         if message is not None:
-            if hasattr(cls, "poll_message_set"):
-                cls.poll_message_set(message)
+            cls.poll_message_set(message)
             return False
         return True
 
@@ -55,10 +54,6 @@ class ANIM_OT_refine_twist(bpy.types.Operator):
         for name in _SETTINGS:
             if not self.properties.is_property_set(name) and hasattr(scene_settings, name):
                 setattr(self, name, getattr(scene_settings, name))
-
-    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
-        self._fill_defaults(context)
-        return self.execute(context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         self._fill_defaults(context)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import bpy
 from bpy.app.handlers import persistent
-from bpy.props import EnumProperty
 
 from . import properties
 
@@ -24,7 +23,7 @@ class TwistRefinerPreferences(bpy.types.AddonPreferences):
     bl_idname = __package__
 
     threshold: properties.threshold_property("Default Threshold")
-    estimator: EnumProperty(name="Default Estimator", items=properties.ESTIMATOR_ITEMS, default="KINEMATIC")
+    estimator: properties.estimator_property("Default Estimator")
 
     def draw(self, context: bpy.types.Context) -> None:
         col = self.layout.column()
@@ -54,7 +53,8 @@ def apply_defaults(scene: bpy.types.Scene, context: bpy.types.Context | None = N
 @persistent
 def _on_load_post(*_args) -> None:
     for scene in bpy.data.scenes:
-        apply_defaults(scene)
+        if scene.library is None:  # linked scenes cannot be written
+            apply_defaults(scene)
 
 
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory((TwistRefinerPreferences,))

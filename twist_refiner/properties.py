@@ -59,6 +59,11 @@ def threshold_property(name: str = "Threshold", **options):
     )
 
 
+def estimator_property(name: str = "Estimator", **options):
+    """The estimator choice as the scene settings, the operator and the preferences offer it."""
+    return EnumProperty(name=name, items=ESTIMATOR_ITEMS, default="KINEMATIC", **options)
+
+
 def estimator_key(enum_value: str) -> str:
     """The engine's estimator name for a UI enum value."""
     return enum_value.lower()
@@ -68,7 +73,7 @@ class TwistRefinerSettings(bpy.types.PropertyGroup):
     """Per-scene tool settings shown in the panel and used as operator defaults."""
 
     threshold: threshold_property()
-    estimator: EnumProperty(name="Estimator", items=ESTIMATOR_ITEMS, default="KINEMATIC")
+    estimator: estimator_property()
     frame_range: EnumProperty(name="Frame Range", items=FRAME_RANGE_ITEMS, default="ACTION")
     max_interval: FloatProperty(
         name="Longest Interval",

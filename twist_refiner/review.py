@@ -25,7 +25,7 @@ def _poll_results(cls, context: bpy.types.Context) -> bool:
             message = f'"{obj.name}" has no action'
         elif not len(action.twist_refiner_results.intervals):
             message = "No results: run Detect first"
-    if message is not None and hasattr(cls, "poll_message_set"):
+    if message is not None:
         cls.poll_message_set(message)
     return message is None
 

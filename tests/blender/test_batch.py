@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """The headless batch, run as a user runs it: `python twist_refiner/batch.py -- ...` in a subprocess.
 
 Inputs are made in the test (the sample clip, CMU clips with injected errors, FBX and

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """BVH writing that keeps the file's text, the built-in sample clip, and BVH-frame helpers (numpy only)."""
 
 from __future__ import annotations

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """Chain detection from bone names and, where names fail, from the hierarchy.
 
 The rigs are built from one humanoid layout (armature space, Z up, the character's left at

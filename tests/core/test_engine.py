@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """The twist-error engine: detection, correction, both estimators, edge cases."""
 
 from __future__ import annotations

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """Synthetic errors, metrics, and the paper's experiment on the CMU clips (the accuracy goals)."""
 
 from __future__ import annotations

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """Rotation helpers: algebra, Euler conversion, swing-twist decomposition."""
 
 from __future__ import annotations

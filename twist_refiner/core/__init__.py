@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """The pure core of Twist Refiner: numpy only, no Blender.
 
 Rotations, swing-twist decomposition, twist-error detection and correction, chain

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """Read BVH motion files into arrays, and write them back keeping the file's own text.
 
 A refined clip must differ from its input only in the corrected values, so `write`

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """Joint chains: which parent-child-grandchild bones the refiner works on.
 
 `detect_chains` finds the limb chains of a humanoid rig without Blender. Names are

@@ -1,8 +1,10 @@
-"""Detect and remove axial twist errors on one parent-child joint chain.
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Detect and remove axial twist errors on parent-child joint chains.
 
 Inputs are per-sample local rotations as (T, 4) unit quaternions (w, x, y, z), each
-relative to the bone's rest orientation in the bone's own frame, plus the chain's rest
-geometry. Nothing here knows about Blender or file formats.
+relative to the bone's rest orientation in the bone's own frame, plus each chain's rest
+geometry. `refine_chains` handles a skeleton's chains together, `refine_chain` one.
+Nothing here knows about Blender or file formats.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import quaternion as Q
+from .chains import Chain
 
 ESTIMATORS = ("kinematic", "paper")
 """`kinematic`: the default, exact child twist from the whole child rotation, with
@@ -362,13 +365,13 @@ def _kinematic_offset(jumps, samples: int, max_len: int):
         paired[a : b + 1] = True
         levels = Q.wrap(np.cumsum(sizes[a:b]))
         levels = levels - closing * np.arange(1, b - a + 1) / (b - a + 1)
-        samples = steps[a : b + 1] + 1  # a jump lies between samples step and step + 1
-        for value, first, end in zip(levels, samples[:-1], samples[1:]):
+        starts = steps[a : b + 1] + 1  # a jump lies between samples step and step + 1
+        for value, first, end in zip(levels, starts[:-1], starts[1:]):
             offset[first:end] = value
         allowed = max(tolerance, CLOSE_SHARE * abs(Q.wrap(np.sum(sizes[a:b]))))
         quality = 1.0 - abs(closing) / allowed
         peak = float(levels[np.argmax(np.abs(levels))])
-        records.append((int(samples[0]), int(samples[-1] - 1), peak, float(np.mean(purity[a : b + 1])) * quality, True))
+        records.append((int(starts[0]), int(starts[-1] - 1), peak, float(np.mean(purity[a : b + 1])) * quality, True))
     for k in np.flatnonzero(~paired):
         sample = int(steps[k] + 1)
         records.append((sample, sample, float(sizes[k]), 0.5 * float(purity[k]), False))
@@ -443,13 +446,16 @@ def refine_chain(
     longest interval (s) to samples. keep: if given, only offsets inside these
     (first, last) sample ranges are removed; other intervals are reported uncorrected.
     """
-    tau, max_len = _checked_settings(settings, fps)
-    geometry = _normalized(geometry)
-    parent = _validate_rotations("parent", parent)
-    child = _validate_rotations("child", child)
-    if parent.shape != child.shape:
-        raise ValueError("parent and child must have the same number of samples")
-    return _refine(parent, child, geometry, tau, max_len, settings.estimator, keep)
+    chain = Chain("parent", "child")
+    _, results = refine_chains(
+        {"parent": parent, "child": child},
+        [chain],
+        {chain: geometry},
+        fps=fps,
+        settings=settings,
+        keep=None if keep is None else {chain: keep},
+    )
+    return results[chain]
 
 
 def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings(), keep=None):

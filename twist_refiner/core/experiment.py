@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """The paper's experiment (§4): synthetic level-shift errors on BVH clips, refined and scored.
 
 Runs on BVH files without Blender, through the same `engine.refine_chains` the add-on

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """Accuracy metrics of the paper's experiment (§4.2) and of collateral change."""
 
 from __future__ import annotations

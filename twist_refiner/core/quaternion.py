@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """Vectorized unit-quaternion helpers over arrays of shape (..., 4), stored (w, x, y, z).
 
 Every function broadcasts over leading dimensions, so one call handles every frame
@@ -40,9 +41,6 @@ def conjugate(q: np.ndarray) -> np.ndarray:
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
-inverse = conjugate
-
-
 def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a ⊗ b (apply b first, then a)."""
     a = np.asarray(a, dtype=float)
@@ -54,18 +52,6 @@ def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
     out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
     out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
-    return out
-
-
-def conjugate_by(r: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """r ⊗ q ⊗ r* for a fixed rotation r (4,) or one per track (C, 4) with q (C, T, 4).
-
-    Conjugation only rotates the vector part, so this is one small matrix product.
-    """
-    q = np.asarray(q, dtype=float)
-    out = np.empty(q.shape)
-    out[..., 0] = q[..., 0]
-    out[..., 1:] = q[..., 1:] @ np.swapaxes(to_matrix(r), -1, -2)
     return out
 
 

@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """The built-in sample clip (a humanoid walking, made from formulas, no data files), and
 twist errors injected into any BVH clip for the demo and the tests.
 

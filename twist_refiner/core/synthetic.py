@@ -1,3 +1,4 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
 """Synthetic level-shift twist errors (the paper's §4.1) and natural-motion augmentation."""
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ def draw_intervals(samples: int, rng: np.random.Generator, count: tuple[int, int
         if hi <= margin:
             break
         first = int(rng.integers(margin, hi + 1))
-        if taken[first - 1 : first + n + 1].any():
+        if taken[max(first - 1, 0) : first + n + 1].any():
             continue
         taken[first : first + n] = True
         out.append((first, first + n - 1))
