@@ -864,16 +864,16 @@ def main_from_script() -> int:
     Registers the add-on if no copy of it is registered yet, and always unregisters what
     it registered: 4.2 crashes and 4.5 hangs at exit with Python classes registered.
     """
-    import twist_refiner
+    from . import register, unregister
 
     registered_here = "twist_refiner" not in bpy.types.Scene.bl_rna.properties
     if registered_here:
-        twist_refiner.register()
+        register()
     try:
         return run(_script_argv())
     finally:
         if registered_here:
-            twist_refiner.unregister()
+            unregister()
 
 
 # --- blender -c twist_refiner ------------------------------------------------------------

@@ -107,6 +107,8 @@ def refine_object(
     if channels is None or channels.fcurves is None or not len(channels.fcurves):
         raise RefineError(f'Action "{action.name}" has no F-curves for "{obj.name}"')
     scene = bpy.context.scene
+    if obj.name not in scene.objects and obj.users_scene:
+        scene = obj.users_scene[0]  # its own scene's frame rate and ranges (a .blend in the batch)
     limits = _frame_limits(scene, frame_range)
     if chains is None:
         chains = _default_chains(obj)
