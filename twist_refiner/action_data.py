@@ -313,8 +313,18 @@ def plan_write(keys: BoneKeys, new_q: np.ndarray) -> BoneWrite | None:
         idx = np.clip(np.searchsorted(f, frames), 0, len(f) - 1)
         keyed = f[idx] == frames
         vals = new_values[changed, i]
-        writes.append(CurveWrite(i, ck, idx[keyed], vals[keyed], frames[~keyed], vals[~keyed]))
-        added += int((~keyed).sum())
+        add_frames, add_values = frames[~keyed], vals[~keyed]
+        if add_frames.size:
+            # A new key bends the curve up to the channel's next key: pin the bone's unchanged
+            # frames next to it at their current values, so those frames stay as they were.
+            pos = np.searchsorted(keys.frames, add_frames)
+            near = np.unique(np.concatenate((pos - 1, pos + 1)))
+            near = near[(near >= 0) & (near < len(keys.frames))]
+            near = near[~changed[near] & ~np.isin(keys.frames[near], f)]
+            add_frames = np.concatenate((add_frames, keys.frames[near]))
+            add_values = np.concatenate((add_values, keys.values[near, i]))
+        writes.append(CurveWrite(i, ck, idx[keyed], vals[keyed], add_frames, add_values))
+        added += int(add_frames.size)
     return BoneWrite(keys, writes, int(changed.sum()), added, created)
 
 

@@ -287,6 +287,28 @@ def test_channels_keyed_on_different_frames(clean_file) -> None:
     assert np.degrees(Q.angle_between(after.quaternions(), new_q)).max() < 1e-3
 
 
+def test_added_keys_leave_the_unchanged_frames_around_them_as_they_were(clean_file) -> None:
+    """X keyed on 1 and 9 only, Y on every other frame: correcting frame 3 adds an X key
+    there, and X at 5 and 7 (unchanged frames of the bone) must keep their values."""
+    obj = armature_with_bone()
+    pb = obj.pose.bones["Arm"]
+    path = 'pose.bones["Arm"].rotation_euler'
+    fx = key_curve(obj, path, 0, (1, 9), (0.0, 0.8), "LINEAR")
+    key_curve(obj, path, 1, (1, 3, 5, 7, 9), (0.0, 0.1, 0.2, 0.1, 0.0), "LINEAR")
+    key_curve(obj, path, 2, (1, 3, 5, 7, 9), (0.0, 0.0, 0.0, 0.0, 0.0), "LINEAR")
+    channels = anim_io.channels_for(obj)
+    keys = action_data.read_bone(channels, pb, None)
+    before = [fx.evaluate(f) for f in (5, 6, 7, 8)]
+    new_q = keys.quaternions().copy()
+    new_q[1] = Q.multiply(new_q[1], Q.from_axis_angle(np.array([0.0, 1.0, 0.0]), np.radians(15.0)))
+    plan = action_data.plan_write(keys, new_q)
+    action_data.apply_writes(channels, [plan])
+    assert list(raw_co(fx)[:, 0]) == [1, 3, 5, 9]  # the new key at 3, and 5 pinned
+    assert np.allclose([fx.evaluate(f) for f in (5, 6, 7, 8)], before, atol=1e-6)
+    after = action_data.read_bone(anim_io.channels_for(obj), pb, None)
+    assert np.degrees(Q.angle_between(after.quaternions(), new_q)).max() < 1e-3
+
+
 def test_nan_keys_are_refused(clean_file) -> None:
     obj = armature_with_bone()
     fc = key_curve(obj, 'pose.bones["Arm"].rotation_euler', 0, (1, 2, 3), (0.0, 0.1, 0.2))
