@@ -140,6 +140,9 @@ def engine_only(obj) -> float:
 
 
 def operator(obj) -> tuple[float, str]:
+    # bpy.ops first evaluates changes still pending from before the call (here: the keys
+    # this script just restored), which a user clicking the button has long had evaluated.
+    bpy.context.view_layer.update()
     with bpy.context.temp_override(object=obj, active_object=obj, selected_objects=[obj]):
         t0 = time.perf_counter()
         result = bpy.ops.anim.refine_twist()
