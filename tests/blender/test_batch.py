@@ -400,3 +400,45 @@ def test_cli_command_is_registered(addon, tmp_path):
     clip = sample_file(tmp_path / "a.bvh", seconds=0.5)
     # Values the parser accepts but the run refuses also come back as a return code.
     assert batch._cli_execute([str(clip), "--output", str(tmp_path / "o"), "--jobs", "0"]) == 2
+
+
+@pytest.mark.cmu
+def test_accuracy_goals_hold_end_to_end_over_every_cmu_clip(tmp_path, cmu_dir):
+    """All 98 clips, with the paper's injected errors, through the script with --jobs 2.
+
+    The errors are the same draw as the numpy experiment's seed 0 (one stream over the
+    sorted clips), so both layers are scored on identical input."""
+    from twist_refiner.core import metrics
+
+    paths = sorted(cmu_dir.glob("*.bvh"))
+    if not paths:
+        pytest.skip(f"the CMU clips are not at {cmu_dir}")
+    rng = np.random.default_rng(0)
+    in_dir, out_dir = tmp_path / "in", tmp_path / "out"
+    in_dir.mkdir()
+    cases = {}
+    for path in paths:
+        clean = B.read(path)
+        twisted, errors, columns = sample.with_twist_errors(clean, rng)
+        B.write(in_dir / path.name, twisted, columns)
+        cases[path.name] = (clean, B.read(in_dir / path.name), errors)
+    result = run_batch(in_dir, "--output", out_dir, "--jobs", "2", timeout=1200)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+
+    errors_stats, collateral = metrics.ErrorStats(), metrics.ChangeStats()
+    for name, (clean, twisted, errors) in cases.items():
+        refined = B.read(out_dir / name)
+        masks = synthetic.error_masks(errors, clean.frame_count)
+        for err in errors:
+            i, span = clean.index(err.chain.parent), slice(err.first, err.last + 1)
+            errors_stats.add(
+                metrics.error_degrees(twisted.local_rotations(i)[span], clean.local_rotations(i)[span]),
+                metrics.error_degrees(refined.local_rotations(i)[span], clean.local_rotations(i)[span]),
+            )
+        for joint in {n for e in errors for n in (e.chain.parent, e.chain.child)}:
+            i = clean.index(joint)
+            collateral.add(metrics.error_degrees(refined.local_rotations(i), clean.local_rotations(i))[~masks[joint]])
+    s, c = errors_stats.summary(), collateral.summary()
+    print(f"\nbatch end to end: {s}\ncollateral: {c}")
+    assert s["fsr"] >= 99.5 and s["mae_after"] <= 1.0 and s["rmse_after"] <= 5.0, s
+    assert c["p99"] <= 0.5 and c["max"] <= 5.0, c

@@ -217,6 +217,10 @@ PURITY = 0.65
 A natural twist of the parent alone (or the child alone) scores exactly 0.5.
 """
 
+PARTNER_PURITY = 0.55
+"""A step this pure (but below PURITY) may still close an interval a clear jump opened:
+natural motion coinciding with the error's onset or return lowers its purity."""
+
 CLOSE_SHARE = 0.25
 """A jump that brings the offset back to within this share of its level closes the interval."""
 
@@ -241,7 +245,9 @@ def _find_jumps(counter, common, other, tau: float):
     twist and the non-twist motion too, which errors never do.
 
     Signals are (C, S) for C chains (or (S,) for one). Returns, per chain,
-    (steps, sizes, purities, tolerance).
+    (steps, sizes, purities, tolerance, weak), where weak holds (steps, sizes, purities)
+    of steps that are only partly counter-twist: never a jump on their own, but the
+    return partner of a jump that has none (see `_weak_partner`).
     """
     counter, common, other = (np.atleast_2d(x) for x in (counter, common, other))
     chains, steps = counter.shape
@@ -279,11 +285,13 @@ def _find_jumps(counter, common, other, tau: float):
     tolerance = np.maximum(tau, NOISE_FACTOR * noise)
     unusual = 0.5 * np.abs(detrend(common)) + np.maximum(0.0, detrend(other))
     purity = np.abs(jump) / (np.abs(jump) + unusual + 1e-12)
-    found = (np.abs(jump) > tolerance[:, None]) & (purity > PURITY)
+    large = np.abs(jump) > tolerance[:, None]
+    found = large & (purity > PURITY)
+    weak = large & (purity > PARTNER_PURITY) & ~found
     out = []
     for k in range(chains):
-        at = np.flatnonzero(found[k])
-        out.append((at, jump[k, at], purity[k, at], float(tolerance[k])))
+        at, maybe = np.flatnonzero(found[k]), np.flatnonzero(weak[k])
+        out.append((at, jump[k, at], purity[k, at], float(tolerance[k]), (maybe, jump[k, maybe], purity[k, maybe])))
     return out
 
 
@@ -345,33 +353,75 @@ def _split_at_returns(a: int, b: int, sizes: np.ndarray, tolerance: float):
             start, level = k + 1, 0.0
 
 
+def _weak_partner(k, steps, sizes, weak, spans, taken, tolerance: float, max_len: int) -> int | None:
+    """The weak step that best returns unpaired jump k, or None.
+
+    It must be within `max_len` samples, with no other jump between them and outside
+    every interval already found, and its size must cancel jump k's as a closing jump's
+    would (within max(tolerance, CLOSE_SHARE x |size|)).
+    """
+    weak_steps, weak_sizes, _ = weak
+    step, size = steps[k], sizes[k]
+    best, best_gap = None, max(tolerance, CLOSE_SHARE * abs(size))
+    for r in np.flatnonzero((np.abs(weak_steps - step) <= max_len) & ~taken).tolist():
+        lo, hi = sorted((step, weak_steps[r]))
+        if np.any((steps > lo) & (steps < hi)) or any(a <= lo <= b or a <= hi <= b for a, b in spans):
+            continue
+        gap = abs(float(Q.wrap(size + weak_sizes[r])))
+        if gap < best_gap:
+            best, best_gap = r, gap
+    return best
+
+
 def _kinematic_offset(jumps, samples: int, max_len: int):
     """Level-shift offsets from validated, paired counter-twist jumps (from `_find_jumps`).
 
     Inside an interval the offset is the running sum of its jumps, with the closing
     mismatch spread over its levels; outside, it is exactly zero, so residuals never
-    accumulate into drift. A jump left unpaired (an offset that does not return within
-    `max_len` samples, or before the clip ends) is flagged but not corrected.
+    accumulate into drift. A jump with no partner among the clear jumps may still find
+    one among the weak steps; left unpaired (an offset that does not return within
+    `max_len` samples, or before the clip ends), it is flagged but not corrected.
     Returns offset (T,) and (first, last, peak, confidence, corrected) per interval.
     """
     offset = np.zeros(samples)
-    steps, sizes, purity, tolerance = jumps
+    steps, sizes, purity, tolerance, weak = jumps
     if steps.size == 0:
         return offset, []
-    records = []
+    runs = [
+        (np.arange(sub[0], sub[1] + 1), sub[2])
+        for run in _pair_jumps(steps, sizes, tolerance, max_len)
+        for sub in _split_at_returns(*run[:2], sizes, tolerance)
+    ]
     paired = np.zeros(steps.size, dtype=bool)
-    runs = [sub for run in _pair_jumps(steps, sizes, tolerance, max_len) for sub in _split_at_returns(*run[:2], sizes, tolerance)]
-    for a, b, closing in runs:
-        paired[a : b + 1] = True
-        levels = Q.wrap(np.cumsum(sizes[a:b]))
-        levels = levels - closing * np.arange(1, b - a + 1) / (b - a + 1)
-        starts = steps[a : b + 1] + 1  # a jump lies between samples step and step + 1
+    for idx, _ in runs:
+        paired[idx] = True
+    # Second chance: a weak step as the partner of a jump left alone. Weak steps are
+    # appended after the clear ones, so a run lists indices into the joined arrays.
+    spans = [(steps[idx[0]], steps[idx[-1]]) for idx, _ in runs]
+    taken = np.zeros(weak[0].size, dtype=bool)
+    for k in np.flatnonzero(~paired).tolist():
+        r = _weak_partner(k, steps, sizes, weak, spans, taken, tolerance, max_len)
+        if r is not None:
+            taken[r] = paired[k] = True
+            idx = np.array(sorted((k, steps.size + r), key=lambda i: (steps[i] if i < steps.size else weak[0][r])))
+            runs.append((idx, float(Q.wrap(sizes[k] + weak[1][r]))))
+            spans.append(tuple(sorted((steps[k], weak[0][r]))))
+    all_steps = np.concatenate((steps, weak[0]))
+    all_sizes = np.concatenate((sizes, weak[1]))
+    all_purity = np.concatenate((purity, weak[2]))
+
+    records = []
+    for idx, closing in runs:
+        n = idx.size - 1
+        levels = Q.wrap(np.cumsum(all_sizes[idx[:-1]]))
+        levels = levels - closing * np.arange(1, n + 1) / (n + 1)
+        starts = all_steps[idx] + 1  # a jump lies between samples step and step + 1
         for value, first, end in zip(levels, starts[:-1], starts[1:]):
             offset[first:end] = value
-        allowed = max(tolerance, CLOSE_SHARE * abs(Q.wrap(np.sum(sizes[a:b]))))
+        allowed = max(tolerance, CLOSE_SHARE * abs(Q.wrap(np.sum(all_sizes[idx[:-1]]))))
         quality = 1.0 - abs(closing) / allowed
         peak = float(levels[np.argmax(np.abs(levels))])
-        records.append((int(starts[0]), int(starts[-1] - 1), peak, float(np.mean(purity[a : b + 1])) * quality, True))
+        records.append((int(starts[0]), int(starts[-1] - 1), peak, float(np.mean(all_purity[idx])) * quality, True))
     for k in np.flatnonzero(~paired):
         sample = int(steps[k] + 1)
         records.append((sample, sample, float(sizes[k]), 0.5 * float(purity[k]), False))
