@@ -9,6 +9,7 @@ Nothing here knows about Blender or file formats.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -295,6 +296,11 @@ def _find_jumps(counter, common, other, tau: float):
     return out
 
 
+def _wrap_scalar(angle: float) -> float:
+    """Q.wrap for one Python float, without numpy's per-call cost."""
+    return angle - math.tau * math.ceil((angle - math.pi) / math.tau)
+
+
 def _pair_jumps(steps, sizes, tolerance: float, max_len: int):
     """Group jumps into intervals whose offset returns to zero: the best-closing grouping.
 
@@ -307,18 +313,23 @@ def _pair_jumps(steps, sizes, tolerance: float, max_len: int):
     next interval's onset. Returns a list of (first_jump, last_jump, residual) index runs.
     """
     n = len(steps)
-    best = np.zeros(n + 1)
+    best = [0.0] * (n + 1)
     choice: list[tuple[int, float] | None] = [None] * (n + 1)
+    # Plain floats and running sums: this loop is the one place that walks jump by jump.
+    step_list, size_list = steps.tolist(), sizes.tolist()
+    prefix = [0.0]
+    for size in size_list:
+        prefix.append(prefix[-1] + size)
     for i in range(1, n + 1):
         best[i], choice[i] = best[i - 1], None
         last = i - 1
-        level = sizes[last]
+        level = size_list[last]
         # Walk back over candidate starts a: the run is jumps a..last.
         for a in range(last - 1, -1, -1):
-            if steps[last] - steps[a] > max_len:
+            if step_list[last] - step_list[a] > max_len:
                 break
-            before = float(Q.wrap(np.sum(sizes[a:last])))
-            closing = float(Q.wrap(before + level))
+            before = _wrap_scalar(prefix[last] - prefix[a])
+            closing = _wrap_scalar(before + level)
             allowed = max(tolerance, CLOSE_SHARE * abs(before))
             if abs(closing) >= allowed or abs(before) < tolerance:
                 continue
@@ -346,7 +357,7 @@ def _split_at_returns(a: int, b: int, sizes: np.ndarray, tolerance: float):
     """
     start, level = a, 0.0
     for k in range(a, b + 1):
-        previous, level = level, float(Q.wrap(level + sizes[k]))
+        previous, level = level, _wrap_scalar(level + sizes[k])
         returned = abs(level) < max(tolerance, CLOSE_SHARE * abs(previous))
         if k == b or (k > start and k <= b - 2 and returned):
             yield start, k, level
@@ -367,7 +378,7 @@ def _weak_partner(k, steps, sizes, weak, spans, taken, tolerance: float, max_len
         lo, hi = sorted((step, weak_steps[r]))
         if np.any((steps > lo) & (steps < hi)) or any(a <= lo <= b or a <= hi <= b for a, b in spans):
             continue
-        gap = abs(float(Q.wrap(size + weak_sizes[r])))
+        gap = abs(_wrap_scalar(size + weak_sizes[r]))
         if gap < best_gap:
             best, best_gap = r, gap
     return best
@@ -404,7 +415,7 @@ def _kinematic_offset(jumps, samples: int, max_len: int):
         if r is not None:
             taken[r] = paired[k] = True
             idx = np.array(sorted((k, steps.size + r), key=lambda i: (steps[i] if i < steps.size else weak[0][r])))
-            runs.append((idx, float(Q.wrap(sizes[k] + weak[1][r]))))
+            runs.append((idx, _wrap_scalar(sizes[k] + weak[1][r])))
             spans.append(tuple(sorted((steps[k], weak[0][r]))))
     all_steps = np.concatenate((steps, weak[0]))
     all_sizes = np.concatenate((sizes, weak[1]))
