@@ -252,13 +252,13 @@ def _find_jumps(counter, common, other, tau: float):
     """
     counter, common, other = (np.atleast_2d(x) for x in (counter, common, other))
     chains, steps = counter.shape
-    # Jumps a few steps apart spoil each other's median: measure each suspect step (one
-    # with any signal out of line) against the nearest steps of the chain that are not.
-    suspect = (
-        (np.abs(Q.wrap(counter - _local_baseline(counter))) > tau)
-        | (np.abs(Q.wrap(common - _local_baseline(common))) > tau)
-        | (other - _local_baseline(other) > tau)
-    )
+    # Each signal against the median of its neighbours. Jumps a few steps apart spoil
+    # each other's median, so each suspect step (any signal out of line) is measured
+    # again below against the nearest steps of the chain that are not suspect.
+    signals = (counter, common, other)
+    other_rise = other - _local_baseline(other)
+    local = [Q.wrap(counter - _local_baseline(counter)), Q.wrap(common - _local_baseline(common)), Q.wrap(other_rise)]
+    suspect = (np.abs(local[0]) > tau) | (np.abs(local[1]) > tau) | (other_rise > tau)
     quiet = np.flatnonzero(~suspect)
     rows = np.flatnonzero(suspect)
     if quiet.size and rows.size:
@@ -273,18 +273,15 @@ def _find_jumps(counter, common, other, tau: float):
         usable = before_ok | after_ok
         rows, before, after = rows[usable], before[usable], after[usable]
 
-    def detrend(x: np.ndarray) -> np.ndarray:
-        d = Q.wrap(x - _local_baseline(x))
-        if quiet.size and rows.size:
+    if quiet.size and rows.size:
+        for x, d in zip(signals, local):
             flat_x, flat_d = x.ravel(), d.reshape(-1)
             flat_d[rows] = Q.wrap(flat_x[rows] - 0.5 * (flat_x[before] + flat_x[after]))
-        return d
-
-    jump = detrend(counter)
+    jump, common_step, other_step = local
     # The chain's own noise, measured once the jumps no longer spoil their neighbours.
     noise = 1.4826 * np.median(np.abs(jump), axis=1)
     tolerance = np.maximum(tau, NOISE_FACTOR * noise)
-    unusual = 0.5 * np.abs(detrend(common)) + np.maximum(0.0, detrend(other))
+    unusual = 0.5 * np.abs(common_step) + np.maximum(0.0, other_step)
     purity = np.abs(jump) / (np.abs(jump) + unusual + 1e-12)
     large = np.abs(jump) > tolerance[:, None]
     found = large & (purity > PURITY)
