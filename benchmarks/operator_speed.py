@@ -134,8 +134,9 @@ def engine_only(obj) -> float:
         for n in dict.fromkeys(n for c in chains for n in (c.parent, c.child))
     }
     geometries = rig.chain_geometries(obj.data, chains)
+    render = bpy.context.scene.render
     t0 = time.perf_counter()
-    engine.refine_chains(rotations, chains, geometries, fps=bpy.context.scene.render.fps, settings=engine.RefineSettings())
+    engine.refine_chains(rotations, chains, geometries, fps=render.fps / render.fps_base, settings=engine.RefineSettings())
     return time.perf_counter() - t0
 
 
