@@ -344,16 +344,17 @@ def _write_attrs(kp, arrays: dict[str, np.ndarray]) -> None:
         kp.foreach_set(name, np.ascontiguousarray(arr).ravel())
 
 
-_FEW_KEYS = 64
-"""Up to this many changed keys, their handle types are read one by one: cheaper than
-reading the whole curve's in bulk."""
+_BULK_READ_SHARE = 10
+"""Reading one key's two handle types through Python costs about as much as reading ten
+keys' in bulk (measured on Blender 4.2 to 5.0): below a tenth of the curve's keys, the
+changed keys are read one by one."""
 
 
 def _automatic_handles(kp, rows: np.ndarray) -> bool:
     """True when every key in `rows` has automatic handles on both sides."""
-    if len(rows) <= _FEW_KEYS:
+    if len(rows) * _BULK_READ_SHARE <= len(kp):
         auto = ("AUTO", "AUTO_CLAMPED")
-        return all(kp[i].handle_left_type in auto and kp[i].handle_right_type in auto for i in rows.tolist())
+        return all(k.handle_left_type in auto and k.handle_right_type in auto for k in map(kp.__getitem__, rows.tolist()))
     types = _read_attrs(kp, ("handle_left_type", "handle_right_type"))
     return all(np.isin(t[rows], _AUTO_HANDLES).all() for t in types.values())
 

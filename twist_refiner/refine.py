@@ -152,7 +152,9 @@ def refine_object(
         if keys[name].filled:
             warn(f'"{name}": its rotation channels are keyed on different frames; worked on their union')
 
-    timeline = np.unique(np.concatenate([keys[n].frames for n in bones]))
+    timeline = keys[bones[0]].frames
+    if not all(np.array_equal(keys[n].frames, timeline) for n in bones[1:]):
+        timeline = np.unique(np.concatenate([keys[n].frames for n in bones]))
     if len(timeline) < 3:
         where = "in the frame range" if limits is not None else "in the action"
         raise RefineError(f"The chain bones have {len(timeline)} keyed frame(s) {where}; refining needs at least 3")
@@ -200,7 +202,8 @@ def refine_object(
         try:
             for name in bones:
                 bk = keys[name]
-                rows = np.searchsorted(timeline, bk.frames)
+                same = len(bk.frames) == len(timeline)  # a bone's frames are a subset of the timeline
+                rows = np.arange(len(timeline)) if same else np.searchsorted(timeline, bk.frames)
                 plan = action_data.plan_write(bk, current[name][rows])
                 lost = 0
                 if len(rows) < len(timeline):

@@ -87,17 +87,19 @@ def add_twist(parent: np.ndarray, child: np.ndarray, geometry: ChainGeometry, of
 
     q'_P = q_P ⊗ rot(a, δ) and q'_C = rot(Rrel⁻¹·a, −δ) ⊗ q_C (Eq. 14-15), so the child's
     global orientation is unchanged. Samples whose offset is exactly 0 are returned bit
-    for bit. The same function injects synthetic errors and removes detected ones.
+    for bit; with no offset at all, the inputs themselves are returned, not copies. The
+    same function injects synthetic errors and removes detected ones.
     """
     offset = np.asarray(offset, dtype=float)
     rows = np.flatnonzero(offset != 0.0)
+    if not rows.size:
+        return np.asarray(parent, dtype=float), np.asarray(child, dtype=float)
     new_parent = np.array(parent, dtype=float, copy=True)
     new_child = np.array(child, dtype=float, copy=True)
-    if rows.size:
-        turn = Q.from_axis_angle(geometry.axis, offset[rows])
-        counter = Q.from_axis_angle(geometry.axis_in_child, -offset[rows])
-        new_parent[rows] = Q.multiply(new_parent[rows], turn)
-        new_child[rows] = Q.multiply(counter, new_child[rows])
+    turn = Q.from_axis_angle(geometry.axis, offset[rows])
+    counter = Q.from_axis_angle(geometry.axis_in_child, -offset[rows])
+    new_parent[rows] = Q.multiply(new_parent[rows], turn)
+    new_child[rows] = Q.multiply(counter, new_child[rows])
     return new_parent, new_child
 
 
@@ -118,6 +120,13 @@ def _validate_rotations(name: str, q: np.ndarray) -> np.ndarray:
     return Q.normalize(q)
 
 
+def _components(q: np.ndarray) -> np.ndarray:
+    """(4, ...) components of (..., 4) quaternions, each contiguous along the frames;
+    copied only when the components are interleaved."""
+    components = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
+    return components if components.strides[-1] == components.itemsize else np.ascontiguousarray(components)
+
+
 def kinematic_changes(parent: np.ndarray, child: np.ndarray, geometry: ChainGeometry):
     """Per-step counter-twist, common twist and non-twist motion (radians), shape (T-1,).
 
@@ -134,8 +143,8 @@ def kinematic_changes(parent: np.ndarray, child: np.ndarray, geometry: ChainGeom
     The products are written out component by component on contiguous arrays, which is
     several times faster than general quaternion products on interleaved (..., 4) data.
     """
-    pw, px, py, pz = np.ascontiguousarray(np.moveaxis(parent, -1, 0))
-    cw, cx, cy, cz = np.ascontiguousarray(np.moveaxis(child, -1, 0))
+    pw, px, py, pz = _components(parent)
+    cw, cx, cy, cz = _components(child)
     rest = Q.to_matrix(geometry.child_rest)[..., None]  # entries broadcast against (..., T-1)
     ax, ay, az = np.moveaxis(np.asarray(geometry.axis, dtype=float), -1, 0)
     # The axis in the child's frame: Rrel^T a.
@@ -160,7 +169,7 @@ def kinematic_changes(parent: np.ndarray, child: np.ndarray, geometry: ChainGeom
     ux = -w1 * x0 + x1 * w0 - y1 * z0 + z1 * y0
     uy = -w1 * y0 + x1 * z0 + y1 * w0 - z1 * x0
     uz = -w1 * z0 - x1 * y0 + y1 * x0 + z1 * w0
-    twist_c = Q.twist_swing_from_parts(uw, ux * bx + uy * by + uz * bz)[0]
+    twist_c = Q.twist_from_parts(uw, ux * bx + uy * by + uz * bz)
 
     common = Q.wrap(twist_p + twist_c)
     counter = Q.wrap(twist_p - 0.5 * common)
@@ -420,16 +429,20 @@ def _kinematic_offset(jumps, samples: int, max_len: int):
 
     records = []
     for idx, closing in runs:
-        n = idx.size - 1
-        levels = Q.wrap(np.cumsum(all_sizes[idx[:-1]]))
-        levels = levels - closing * np.arange(1, n + 1) / (n + 1)
-        starts = all_steps[idx] + 1  # a jump lies between samples step and step + 1
+        # A run holds a few jumps: plain floats, no per-call numpy cost.
+        run_sizes, run_purity = all_sizes[idx].tolist(), all_purity[idx].tolist()
+        starts = (all_steps[idx] + 1).tolist()  # a jump lies between samples step and step + 1
+        n = len(idx) - 1
+        levels, level = [], 0.0
+        for k in range(n):
+            level += run_sizes[k]
+            levels.append(_wrap_scalar(level) - closing * (k + 1) / (n + 1))
         for value, first, end in zip(levels, starts[:-1], starts[1:]):
             offset[first:end] = value
-        allowed = max(tolerance, CLOSE_SHARE * abs(Q.wrap(np.sum(all_sizes[idx[:-1]]))))
+        allowed = max(tolerance, CLOSE_SHARE * abs(_wrap_scalar(level)))
         quality = 1.0 - abs(closing) / allowed
-        peak = float(levels[np.argmax(np.abs(levels))])
-        records.append((int(starts[0]), int(starts[-1] - 1), peak, float(np.mean(all_purity[idx])) * quality, True))
+        peak = max(levels, key=abs)
+        records.append((starts[0], starts[-1] - 1, peak, sum(run_purity) / len(run_purity) * quality, True))
     for k in np.flatnonzero(~paired):
         sample = int(steps[k] + 1)
         records.append((sample, sample, float(sizes[k]), 0.5 * float(purity[k]), False))
@@ -540,8 +553,10 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
         stacked = ChainGeometry(
             np.stack([geoms[c].axis for c in chains])[:, None, :], np.stack([geoms[c].child_rest for c in chains])
         )
-        parents = np.stack([current[c.parent] for c in chains])
-        children = np.stack([current[c.child] for c in chains])
+        # Stored (C, 4, T) and viewed as (C, T, 4): each component is contiguous along
+        # the frames, as kinematic_changes wants it, with no second copy.
+        parents = np.moveaxis(np.array([current[c.parent].T for c in chains]), 1, -1)
+        children = np.moveaxis(np.array([current[c.child].T for c in chains]), 1, -1)
         if parents.shape[1] >= 3:
             signals = kinematic_changes(parents, children, stacked)
             batch = _find_jumps(*signals, tau)

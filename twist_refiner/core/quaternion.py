@@ -23,6 +23,8 @@ def normalize(q: np.ndarray) -> np.ndarray:
     """Scale to unit length; a zero quaternion becomes the identity rather than NaN."""
     q = np.asarray(q, dtype=float)
     n = np.sqrt(np.einsum("...i,...i->...", q, q))[..., None]
+    if np.all(n > _EPS):
+        return q / n
     out = np.divide(q, n, out=np.zeros_like(q), where=n > _EPS)
     out[..., 0] = np.where(n[..., 0] > _EPS, out[..., 0], 1.0)
     return out
@@ -65,11 +67,24 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     return v + w * t + np.cross(u, t)
 
 
+def half_angle_cos_sin(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos(angle / 2) and sin(angle / 2), from one tangent of a quarter of the angle.
+
+    Many numpy builds run float64 sin and cos one element at a time but tan in SIMD, so
+    this is several times faster; the rational forms lose no accuracy, and tan's pole
+    (angle = 2π + 4πk) only makes t huge, never infinite, in floating point.
+    """
+    t = np.tan(0.25 * np.asarray(angle, dtype=float))
+    t2 = t * t
+    inverse = 1.0 / (1.0 + t2)
+    return (1.0 - t2) * inverse, 2.0 * t * inverse
+
+
 def from_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Rotation by `angle` about unit `axis`; axis (..., 3), angle (...)."""
     axis = normalize_vector(axis)
-    half = 0.5 * np.asarray(angle, dtype=float)[..., None]
-    return np.concatenate((np.cos(half), np.sin(half) * axis), axis=-1)
+    cos, sin = half_angle_cos_sin(np.asarray(angle, dtype=float)[..., None])
+    return np.concatenate((cos, sin * axis), axis=-1)
 
 
 def to_axis_angle(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -138,11 +153,16 @@ def twist_swing_angles(q: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.
     return twist_swing_from_parts(q[..., 0], proj, np.einsum("...i,...i->...", q, q))
 
 
-def twist_swing_from_parts(w: np.ndarray, proj: np.ndarray, norm2: np.ndarray | float = 1.0):
-    """twist_swing_angles from a rotation's w, its axial part q.xyz · axis and |q|²."""
+def twist_from_parts(w: np.ndarray, proj: np.ndarray) -> np.ndarray:
+    """The twist angle from a rotation's w and its axial part q.xyz · axis."""
     # Taking w >= 0 keeps 2*atan2 inside (-π, π]: q and -q give the same twist.
     sign = np.where(w < 0.0, -1.0, 1.0)
-    twist = 2.0 * np.arctan2(sign * proj, sign * w)
+    return 2.0 * np.arctan2(sign * proj, sign * w)
+
+
+def twist_swing_from_parts(w: np.ndarray, proj: np.ndarray, norm2: np.ndarray | float = 1.0):
+    """twist_swing_angles from a rotation's w, its axial part q.xyz · axis and |q|²."""
+    twist = twist_from_parts(w, proj)
     kept = w * w + proj * proj
     swing = 2.0 * np.arctan2(np.sqrt(np.maximum(0.0, norm2 - kept)), np.sqrt(kept))
     return twist, swing
@@ -245,18 +265,19 @@ def from_euler(angles: np.ndarray, order: str) -> np.ndarray:
     Blender's order 'XYZ' applies X first, then Y, then Z (R = Rz · Ry · Rx); BVH channel
     lists 'Zrotation Yrotation Xrotation' are the same rotation as Blender's 'XYZ'.
     """
-    half = 0.5 * np.asarray(angles, dtype=float)
-    cos, sin = np.cos(half), np.sin(half)
+    angles = np.asarray(angles, dtype=float)
+    cos, sin = half_angle_cos_sin(np.ascontiguousarray(np.moveaxis(angles, -1, 0)))
     i, j, k = (_AXIS_INDEX[c] for c in order)
     # q = q_k ⊗ q_j ⊗ q_i written out; p is +1 when i, j, k run cyclically (X, Y, Z).
     p = 1.0 if (j - i) % 3 == 1 else -1.0
-    ci, cj, ck = cos[..., i], cos[..., j], cos[..., k]
-    si, sj, sk = sin[..., i], sin[..., j], sin[..., k]
-    q = np.empty(half.shape[:-1] + (4,))
-    q[..., 0] = ck * cj * ci + p * sk * sj * si
-    q[..., 1 + i] = ck * cj * si - p * sk * sj * ci
-    q[..., 1 + j] = ck * sj * ci + p * sk * cj * si
-    q[..., 1 + k] = sk * cj * ci - p * ck * sj * si
+    ci, si = cos[i], sin[i]
+    kj_cc, kj_ss = cos[k] * cos[j], p * sin[k] * sin[j]
+    kj_cs, kj_sc = cos[k] * sin[j], sin[k] * cos[j]
+    q = np.empty(angles.shape[:-1] + (4,))
+    q[..., 0] = kj_cc * ci + kj_ss * si
+    q[..., 1 + i] = kj_cc * si - kj_ss * ci
+    q[..., 1 + j] = kj_cs * ci + p * kj_sc * si
+    q[..., 1 + k] = kj_sc * ci - p * kj_cs * si
     return q
 
 
