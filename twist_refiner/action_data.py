@@ -118,6 +118,12 @@ class CurveKeys:
 
     fcurve: bpy.types.FCurve
     co: np.ndarray
+    frames: np.ndarray = field(init=False, repr=False)
+    values: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.frames = self.co[:, 0].astype(float)
+        self.values = self.co[:, 1].astype(float)
 
     @classmethod
     def read(cls, fcurve: bpy.types.FCurve) -> CurveKeys:
@@ -142,8 +148,7 @@ class CurveKeys:
         Returns the values and how many frames had no key. Unkeyed frames of straight
         curves are interpolated in numpy; others are evaluated one by one (few frames).
         """
-        f = self.co[:, 0].astype(float)
-        v = self.co[:, 1].astype(float)
+        f, v = self.frames, self.values
         if len(f) == len(frames) and np.array_equal(f, frames):
             return v, 0
         idx = np.clip(np.searchsorted(f, frames), 0, len(f) - 1)
@@ -241,7 +246,7 @@ def read_bone(
             return frames
         return frames[(frames >= frame_range[0]) & (frames <= frame_range[1])]
 
-    keyed = [in_range(ck.co[:, 0].astype(float)) for ck in curves if ck is not None]
+    keyed = [in_range(ck.frames) for ck in curves if ck is not None]
     same = all(len(f) == len(keyed[0]) and np.array_equal(f, keyed[0]) for f in keyed[1:])
     frames = keyed[0] if same else np.unique(np.concatenate(keyed))
     cols = []
@@ -253,7 +258,8 @@ def read_bone(
         col, missing = ck.at(frames)
         cols.append(col)
         filled += missing
-    values = np.stack(cols, axis=-1) if len(frames) else np.zeros((0, n))
+    # (T, n) viewed over channel-major storage: each channel stays contiguous for the conversions.
+    values = np.array(cols).T if len(frames) else np.zeros((0, n))
     return BoneKeys(pose_bone.name, mode, data_path, group, curves, static, frames, values, filled)
 
 
@@ -308,7 +314,7 @@ def plan_write(keys: BoneKeys, new_q: np.ndarray) -> BoneWrite | None:
             created.append(i)
             writes.append(CurveWrite(i, None, np.zeros(0, int), np.zeros(0), keys.frames, new_values[:, i]))
             continue
-        f = ck.co[:, 0].astype(float)
+        f = ck.frames
         frames = keys.frames[changed]
         idx = np.clip(np.searchsorted(f, frames), 0, len(f) - 1)
         keyed = f[idx] == frames

@@ -51,7 +51,10 @@ def store(
     res = action.twist_refiner_results
     if scene is not None:
         remove_markers(scene, marker_keys(action))
-    previous = [(iv.bone, iv.child, iv.frame_start, iv.frame_end, iv.state) for iv in res.intervals]
+    reviewed: dict[tuple[str, str], list[tuple[int, int, str]]] = {}
+    for iv in res.intervals:
+        if iv.state != "PENDING":
+            reviewed.setdefault((iv.bone, iv.child), []).append((iv.frame_start, iv.frame_end, iv.state))
     res.intervals.clear()
     for fi in sorted(intervals, key=lambda i: (i.frame_start, i.bone)):
         item = res.intervals.add()
@@ -65,8 +68,8 @@ def store(
         item.state = next(
             (
                 state
-                for bone, child, start, end, state in previous
-                if bone == fi.bone and child == fi.child and state != "PENDING" and _overlaps(start, end, fi.frame_start, fi.frame_end)
+                for start, end, state in reviewed.get((fi.bone, fi.child), ())
+                if _overlaps(start, end, fi.frame_start, fi.frame_end)
             ),
             "PENDING",
         )

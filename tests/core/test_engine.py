@@ -136,7 +136,7 @@ def test_tpose_first_frame_and_zero_frames_are_not_errors():
     parent[0] = child[0] = Q.identity()  # the T-pose frame of a CMU clip
     parent[1:4] = child[1:4] = Q.identity()  # all-zero frames as in 09_10
     result = refine(parent, child)
-    assert np.array_equal(result.parent, Q.normalize(parent))
+    assert np.array_equal(result.parent, parent)  # unit rotations come back bit for bit
     assert not [iv for iv in result.intervals if iv.corrected]
 
 

@@ -117,6 +117,9 @@ def _validate_rotations(name: str, q: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(q)):
         bad = int(np.flatnonzero(~np.all(np.isfinite(q), axis=1))[0])
         raise ValueError(f"{name} rotations contain NaN or infinite values (first at sample {bad})")
+    # Rotations read from keys arrive unit already: keep them rather than copy them.
+    if np.all(np.abs(np.einsum("ij,ij->i", q, q) - 1.0) < 1e-12):
+        return q
     return Q.normalize(q)
 
 
@@ -217,6 +220,11 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     ends = np.flatnonzero(edges == -1) - 1
     return list(zip(starts.tolist(), ends.tolist()))
 
+
+BLOCK_SAMPLES = 16_384
+"""Chains go through the kinematic pass in blocks of about this many samples: enough to
+spread numpy's per-call cost over the chains of a short clip, few enough that a long
+clip's temporaries stay in the processor's cache instead of fresh memory pages."""
 
 NOISE_FACTOR = 6.0
 """A jump must exceed this many robust standard deviations of the chain's own counter-twist noise."""
@@ -549,17 +557,22 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
     geoms = {chain: _normalized(geometries[chain]) for chain in chains}
 
     signals = batch = None
-    if settings.estimator == "kinematic" and chains:
-        stacked = ChainGeometry(
-            np.stack([geoms[c].axis for c in chains])[:, None, :], np.stack([geoms[c].child_rest for c in chains])
-        )
-        # Stored (C, 4, T) and viewed as (C, T, 4): each component is contiguous along
-        # the frames, as kinematic_changes wants it, with no second copy.
-        parents = np.moveaxis(np.array([current[c.parent].T for c in chains]), 1, -1)
-        children = np.moveaxis(np.array([current[c.child].T for c in chains]), 1, -1)
-        if parents.shape[1] >= 3:
-            signals = kinematic_changes(parents, children, stacked)
-            batch = _find_jumps(*signals, tau)
+    samples = next(iter(current[b].shape[0] for b in bones), 0)
+    if settings.estimator == "kinematic" and chains and samples >= 3:
+        signals, batch = [], []
+        per_block = max(1, BLOCK_SAMPLES // samples)
+        for start in range(0, len(chains), per_block):
+            block = chains[start : start + per_block]
+            stacked = ChainGeometry(
+                np.stack([geoms[c].axis for c in block])[:, None, :], np.stack([geoms[c].child_rest for c in block])
+            )
+            # Stored (C, 4, T) and viewed as (C, T, 4): each component is contiguous along
+            # the frames, as kinematic_changes wants it, with no second copy.
+            parents = np.moveaxis(np.array([current[c.parent].T for c in block]), 1, -1)
+            children = np.moveaxis(np.array([current[c.child].T for c in block]), 1, -1)
+            block_signals = kinematic_changes(parents, children, stacked)
+            signals += zip(*block_signals)
+            batch += _find_jumps(*block_signals, tau)
 
     moved: dict[str, np.ndarray] = {}  # bone -> frames an earlier chain's correction changed
     results = {}
@@ -573,9 +586,9 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
                 steps = np.flatnonzero(frames[:-1] | frames[1:])
                 pairs = np.stack((steps, steps + 1), axis=1)
                 patch = kinematic_changes(current[chain.parent][pairs], current[chain.child][pairs], geoms[chain])
-                for signal, values in zip(signals, patch):
-                    signal[k, steps] = values[:, 0]
-                jumps = _find_jumps(*(signal[k] for signal in signals), tau)[0]
+                for signal, values in zip(signals[k], patch):
+                    signal[steps] = values[:, 0]
+                jumps = _find_jumps(*signals[k], tau)[0]
             else:
                 jumps = batch[k]
         result = _refine(
