@@ -33,14 +33,7 @@ class ANIM_OT_refine_twist(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        obj = context.active_object
-        message = None
-        if obj is None:
-            message = "No active object"
-        elif obj.type != "ARMATURE":
-            message = "The active object is not an armature"
-        elif anim_io.assigned_action(obj)[0] is None:
-            message = "The armature has no animation data or no action"
+        message = refine.object_problem(context.active_object)
         if message is not None:
             cls.poll_message_set(message)
             return False

@@ -15,7 +15,7 @@ import bpy
 import numpy as np
 from bpy.props import EnumProperty
 
-from . import anim_io, rig, rig_chains
+from . import anim_io, refine, rig, rig_chains
 
 EDITORS = (("VIEW3D", "VIEW_3D"), ("GRAPH", "GRAPH_EDITOR"), ("DOPESHEET", "DOPESHEET_EDITOR"))
 """(class name prefix, space type) of the editors whose sidebar gets the tab."""
@@ -38,8 +38,9 @@ def blocking_reason(context: bpy.types.Context) -> str | None:
     obj = active_armature(context)
     if obj is None:
         return "Select an armature"
-    if anim_io.assigned_action(obj)[0] is None:
-        return f'"{obj.name}" has no action'
+    problem = refine.object_problem(obj)
+    if problem:
+        return problem
     if not rig_chains.chains_for_object(obj):
         return "No joint chains: add or detect them under Chains"
     return None

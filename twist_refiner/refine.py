@@ -70,6 +70,21 @@ def _count(n: int, word: str) -> str:
     return f"{n} {word}" + ("" if n == 1 else "s")
 
 
+def object_problem(obj: bpy.types.Object | None) -> str | None:
+    """Why `obj`'s assigned action cannot be refined in place, or None if it can.
+
+    One check for the operator's poll, the panel and `refine_object`, so the greyed-out
+    button, its tooltip and the error of a scripted call all say the same thing.
+    """
+    if obj is None:
+        return "No active object"
+    if obj.type != "ARMATURE":
+        return f'"{obj.name}" is not an armature'
+    if anim_io.assigned_action(obj)[0] is None:
+        return f'"{obj.name}" has no animation data or no action assigned'
+    return anim_io.edit_problem(obj)
+
+
 def refine_object(
     obj: bpy.types.Object,
     *,
@@ -93,16 +108,10 @@ def refine_object(
         if report is not None:
             report({"WARNING"}, msg)
 
-    if obj is None:
-        raise RefineError("No active object")
-    if obj.type != "ARMATURE":
-        raise RefineError(f'"{obj.name}" is not an armature')
-    action, _slot = anim_io.assigned_action(obj)
-    if action is None:
-        raise RefineError(f'"{obj.name}" has no animation data or no action assigned')
-    problem = anim_io.edit_problem(obj)
+    problem = object_problem(obj)
     if problem:
         raise RefineError(problem)
+    action, _slot = anim_io.assigned_action(obj)
     channels = anim_io.channels_for(obj)
     if channels is None or channels.fcurves is None or not len(channels.fcurves):
         raise RefineError(f'Action "{action.name}" has no F-curves for "{obj.name}"')

@@ -55,7 +55,7 @@ def test_threshold_hint_and_blocking_reasons(clean_file) -> None:
     arm = bpy.data.objects.new("Rig", bpy.data.armatures.new("Rig"))
     scene.collection.objects.link(arm)
     with bpy.context.temp_override(active_object=arm, object=arm):
-        assert panels.blocking_reason(bpy.context) == '"Rig" has no action'
+        assert panels.blocking_reason(bpy.context) == '"Rig" has no animation data or no action assigned'
         arm.animation_data_create().action = bpy.data.actions.new("Act")
         assert panels.blocking_reason(bpy.context).startswith("No joint chains")
 
