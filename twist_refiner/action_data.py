@@ -87,17 +87,26 @@ def from_quaternions(mode: str, q: np.ndarray, old: np.ndarray, changed: np.ndar
 
 
 def _continuous_quaternions(q: np.ndarray, old: np.ndarray, changed: np.ndarray) -> np.ndarray:
-    seq = np.where(changed[:, None], q, old)
     if changed.all():
-        return Q.make_continuous(seq * (1.0 if np.dot(seq[0], old[0]) >= 0.0 else -1.0))
-    # make_continuous flips relative to the first key; express each frame's flip relative
-    # to the nearest kept key before it (after it, for a leading changed run) instead, so
-    # kept keys keep their exact values and changed runs join them without a sign flip.
-    flip = np.sign(np.sum(Q.make_continuous(seq) * seq, axis=-1))
-    kept = np.flatnonzero(~changed)
-    anchor = np.maximum.accumulate(np.where(changed, -1, np.arange(len(seq))))
-    anchor = np.where(anchor < 0, kept[0], anchor)
-    return seq * (flip * flip[anchor])[:, None]
+        return Q.make_continuous(q * (1.0 if np.dot(q[0], old[0]) >= 0.0 else -1.0))
+    # Kept keys keep their exact values; each changed run takes the sign that continues
+    # from the kept key before it (after it, for a run at the start), flipping wherever a
+    # rotation turns away from the one before. Only the changed rows are computed.
+    new = old.copy()
+    lead = int(np.argmin(changed))  # the first kept key
+    if lead:
+        walk = Q.make_continuous(np.concatenate((old[lead : lead + 1], q[lead - 1 :: -1])))
+        new[:lead] = walk[:0:-1]
+    rows = np.flatnonzero(changed[lead:]) + lead
+    if rows.size:
+        follows_change = changed[rows - 1]
+        previous = np.where(follows_change[:, None], q[rows - 1], old[rows - 1])
+        turns = np.einsum("ij,ij->i", q[rows], previous) < 0.0
+        counted = np.cumsum(turns)
+        run_start = np.maximum.accumulate(np.where(follows_change, 0, np.arange(rows.size)))
+        flipped = (counted - counted[run_start] + turns[run_start]) % 2 == 1
+        new[rows] = np.where(flipped[:, None], -q[rows], q[rows])
+    return new
 
 
 def _closest_axis_angle(q: np.ndarray, old: np.ndarray) -> np.ndarray:
