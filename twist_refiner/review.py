@@ -50,8 +50,15 @@ def show_bone(obj: bpy.types.Object, name: str) -> bool:
     target.select = True
     target.hide = False
     bone.hide = False
-    if len(bone.collections) and not any(c.is_visible for c in bone.collections):
-        bone.collections[0].is_visible = True
+    if len(bone.collections) and not any(c.is_visible_effectively for c in bone.collections):
+        # Show its first collection through every hidden parent, and join the solo set if
+        # other collections are solo'd.
+        collection = bone.collections[0]
+        while collection is not None:
+            collection.is_visible = True
+            collection = collection.parent
+        if not bone.collections[0].is_visible_effectively:
+            bone.collections[0].is_solo = True
     obj.data.bones.active = bone
     return True
 

@@ -102,6 +102,26 @@ def test_clicking_a_row_jumps_to_the_interval_and_selects_the_bone(twisted) -> N
         bpy.ops.anim.twist_interval_select(index=len(res.intervals))
 
 
+@pytest.mark.parametrize("hidden_by", ["parent collection", "solo"])
+def test_jumping_shows_a_bone_hidden_by_its_collections(twisted, hidden_by: str) -> None:
+    obj, _clean = twisted
+    bpy.ops.anim.refine_twist(detect_only=True)
+    index, _iv = intervals_of(obj, LEG.parent)[0]
+    collections = obj.data.collections
+    outer, inner, other = collections.new("Outer"), collections.new("Legs"), collections.new("Other")
+    inner.parent = outer
+    for c in obj.data.collections_all:
+        c.unassign(obj.data.bones[LEG.parent])
+    inner.assign(obj.data.bones[LEG.parent])
+    if hidden_by == "solo":
+        other.is_solo = True
+    else:
+        outer.is_visible = False
+    assert not inner.is_visible_effectively
+    assert bpy.ops.anim.twist_interval_select(index=index) == {"FINISHED"}
+    assert inner.is_visible_effectively and obj.data.bones.active.name == LEG.parent
+
+
 def test_refine_corrects_accepted_intervals_only(twisted) -> None:
     obj, clean = twisted
     bpy.ops.anim.refine_twist(detect_only=True)
