@@ -245,7 +245,8 @@ def read_bone(
     for i, ck in enumerate(curves):
         if ck is not None and not len(ck.co):
             raise KeyDataError(f"{data_path}[{i}] is an F-curve without keys; delete it or key it before refining")
-        if ck is not None and not np.all(np.isfinite(ck.co)):
+        # A float64 sum of float32 keys cannot overflow: it is finite exactly when every key is.
+        if ck is not None and not np.isfinite(ck.co.sum(dtype=float)):
             bad = int(np.count_nonzero(~np.all(np.isfinite(ck.co), axis=1)))
             raise KeyDataError(f"{data_path}[{i}] has {bad} key(s) with NaN or infinite values; fix them before refining")
     group = next((fc.group.name for fc in fcurves if fc is not None and fc.group is not None), pose_bone.name)

@@ -211,11 +211,12 @@ def refine_object(
         try:
             for name in bones:
                 bk = keys[name]
-                same = len(bk.frames) == len(timeline)  # a bone's frames are a subset of the timeline
-                rows = np.arange(len(timeline)) if same else np.searchsorted(timeline, bk.frames)
-                plan = action_data.plan_write(bk, current[name][rows])
+                # A bone's frames are a subset of the timeline: all of it, or rows of it.
+                everywhere = len(bk.frames) == len(timeline)
+                rows = None if everywhere else np.searchsorted(timeline, bk.frames)
+                plan = action_data.plan_write(bk, current[name] if everywhere else current[name][rows])
                 lost = 0
-                if len(rows) < len(timeline):
+                if not everywhere:
                     unkeyed = np.ones(len(timeline), bool)
                     unkeyed[rows] = False
                     lost = int(np.count_nonzero(action_data.moved(current[name], rotations[name]) & unkeyed))
