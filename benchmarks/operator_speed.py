@@ -2,7 +2,7 @@
 """Speed of anim.refine_twist against a bare bulk read, write and update() of the same curves.
 
 A 31-bone CMU skeleton is keyed on every frame for 10,000 frames (smooth synthetic motion,
-clean or with injected twist errors at two loads), in an Euler (ZYX, as the BVH importer
+clean or with injected twist errors at three loads), in an Euler (ZYX, as the BVH importer
 makes it) and a quaternion variant. Each repetition restores the twisted keys, then times side by side:
 
 - bare: foreach_get('co') of every rotation F-curve of the chain bones, foreach_set of the
@@ -38,9 +38,15 @@ from twist_refiner.core import engine, synthetic  # noqa: E402
 from twist_refiner.core import quaternion as Q  # noqa: E402
 
 
-LOADS = {"none": None, "paper": {"targets": 2, "intervals": (2, 5)}, "heavy": {"targets": 4, "intervals": (20, 40)}}
+LOADS = {
+    "none": None,
+    "paper": {"targets": 2, "intervals": (2, 5)},
+    "heavy": {"targets": 4, "intervals": (20, 40)},
+    "max": {"targets": 6, "intervals": (20, 40)},
+}
 """Injected errors: none (a clean take), the paper's protocol (2 joints, 2-5 intervals
-each), and heavy (4 joints, 20-40 intervals each)."""
+each), heavy (4 joints, 20-40 intervals each: 8 of the 14 chain bones rewritten) and max
+(6 joints, as many as can be picked with no two in one chain: 12 of 14 rewritten)."""
 
 
 def build(rotate_mode: str, frames: int, rng: np.random.Generator, load: str) -> bpy.types.Object:

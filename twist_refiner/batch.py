@@ -293,6 +293,7 @@ def _quiet():
 
 _UMASK = os.umask(0o022)
 os.umask(_UMASK)
+"""The process's umask: reading it means setting it, so it is read once, at import."""
 
 
 def _temp_path(output: Path) -> Path:

@@ -185,7 +185,7 @@ def refine_object(
     if progress is not None:
         progress(0, len(used))
     try:
-        # All chains in one call: the engine finds every chain's jumps in one vectorized pass.
+        # All chains in one call: the engine finds their jumps in vectorized passes over blocks of chains.
         current, chain_results = engine.refine_chains(
             rotations, used, geometries, fps=sample_rate, settings=settings, keep=keep
         )

@@ -543,7 +543,7 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
     rotations: bone name -> (T, 4). geometries: Chain -> ChainGeometry. keep: optional
     Chain -> list of (first, last) sample ranges. Returns (new rotations, Chain -> ChainResult).
 
-    The kinematic signals and jumps of every chain are found in one vectorized pass; where
+    The kinematic signals and jumps are found in vectorized passes over blocks of chains; where
     an earlier chain's correction changed a chain's bones, only the steps next to the
     changed frames are computed again.
     """
@@ -557,7 +557,7 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
     geoms = {chain: _normalized(geometries[chain]) for chain in chains}
 
     signals = batch = None
-    samples = next(iter(current[b].shape[0] for b in bones), 0)
+    samples = current[chains[0].parent].shape[0] if chains else 0
     if settings.estimator == "kinematic" and chains and samples >= 3:
         signals, batch = [], []
         per_block = max(1, BLOCK_SAMPLES // samples)
