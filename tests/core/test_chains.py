@@ -320,6 +320,25 @@ def test_hierarchy_fallback_ignores_leaf_twist_helpers() -> None:
     assert found.chains == expected
 
 
+@pytest.mark.parametrize(
+    "axes",
+    [
+        lambda h: (h[0], h[2], -h[1]),  # Y up: an FBX armature whose object carries the axis change
+        lambda h: (h[0], -h[2], h[1]),  # Y down
+        lambda h: (-h[1], h[0], h[2]),  # Z up, facing +X: the limbs mirror across Y
+    ],
+    ids=["y_up", "y_down", "facing_x"],
+)
+def test_hierarchy_fallback_reads_the_rig_in_its_own_axes(axes) -> None:
+    named = humanoid_bones(CMU)
+    rename = {b[0]: f"j{i}" for i, b in enumerate(named)}
+    turned = [(rename[n], rename.get(p) if p else None, axes(np.asarray(h, dtype=float))) for n, p, h, _t in named]
+    expected = [Chain(rename[c.parent], rename[c.child], rename[c.grandchild]) for c in expected_chains(CMU)]
+    found = detect_chains(turned)
+    assert found.method == "hierarchy"
+    assert found.chains == expected
+
+
 def test_fallback_does_not_depend_on_scale_or_offset() -> None:
     named = humanoid_bones(CMU)
     rename = {b[0]: f"j{i}" for i, b in enumerate(named)}

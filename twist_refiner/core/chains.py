@@ -149,7 +149,6 @@ class _Skeleton:
         self.depth = [self._depth(i) for i in range(len(self.names))]
         extent = np.ptp(self.heads, axis=0) if len(self.names) else np.zeros(3)
         self.size = float(np.linalg.norm(extent))
-        self.height = float(extent[2]) if len(self.names) else 0.0
 
     def _depth(self, i: int) -> int:
         depth = 0
@@ -292,34 +291,56 @@ def _limb_paths(skel: _Skeleton, kids: list[list[int]]) -> list[list[int]]:
 
 
 def _detect_by_hierarchy(skel: _Skeleton) -> list[Chain]:
-    """Mirrored limbs off the spine: arms above the root, legs below, left at +X."""
+    """Mirrored limbs off the spine, arms above the root and legs below.
+
+    Blender's armature space has Z up and the character's left at +X, but a rig imported
+    without applying its transform may stand along Y or face X. So each axis is tried as
+    the one the limbs mirror across, with the longer of the other two as the height (Z
+    counts upward; another axis points toward most of the bones, the upper body): the
+    reading that finds the most chains wins, X across and Z up on a tie.
+    """
     keep = [not _is_helper(skel, i) for i in range(len(skel.names))]
     kids = _kept_children(skel, keep)
     roots = [i for i in range(len(skel.names)) if skel.parent[i] is None]
-    if not roots or skel.height <= 0.0:
+    if not roots:
         return []
     root = max(roots, key=lambda r: _subtree_size(skel, r))
-    tol = _MIRROR * skel.height
+    extent = np.ptp(skel.heads, axis=0)
+    best: list[Chain] = []
+    for lateral in (0, 1, 2):
+        up = max((a for a in (2, 1, 0) if a != lateral), key=lambda a: extent[a])
+        upward = 1.0 if up == 2 else (1.0 if np.mean(skel.heads[:, up]) >= skel.heads[root, up] else -1.0)
+        chains = _mirrored_limbs(skel, kids, root, lateral, up, upward)
+        if len(chains) > len(best):
+            best = chains
+    return best
+
+
+def _mirrored_limbs(skel: _Skeleton, kids: list[list[int]], root: int, lateral: int, up: int, upward: float) -> list[Chain]:
+    """The limb chains when the limbs mirror across axis `lateral` and `up` * `upward` points up."""
+    height = float(np.ptp(skel.heads[:, up]))
+    if height <= 0.0:
+        return []
+    tol = _MIRROR * height
+    mirror = np.ones(3)
+    mirror[lateral] = -1.0
     limbs = []
     for path in _limb_paths(skel, kids):
         heads = skel.heads[path]
         seg = np.linalg.norm(np.diff(heads, axis=0), axis=1)
         pair = seg[:-1] + seg[1:]
         upper = int(np.argmax(pair))
-        if pair[upper] < _MIN_LIMB * skel.height or abs(heads[-1, 0]) < tol:
+        if pair[upper] < _MIN_LIMB * height or abs(heads[-1, lateral]) < tol:
             continue
         limbs.append((path, upper))
     found: list[tuple[tuple[int, int, str], list[Chain]]] = []
     for path, upper in limbs:
         end = skel.heads[path[-1]]
-        mirrored = [
-            p for p, _ in limbs
-            if p is not path and np.all(np.abs(skel.heads[p[-1]] * [-1.0, 1.0, 1.0] - end) < tol)
-        ]
+        mirrored = [p for p, _ in limbs if p is not path and np.all(np.abs(skel.heads[p[-1]] * mirror - end) < tol)]
         if not mirrored:
             continue
-        side = 0 if end[0] > 0 else 1
-        is_arm = float(np.mean(skel.heads[path, 2])) > skel.heads[root, 2]
+        side = 0 if end[lateral] > 0 else 1
+        is_arm = upward * (float(np.mean(skel.heads[path, up])) - skel.heads[root, up]) > 0.0
         first = upper - 1 if is_arm and upper >= 1 else upper
         limb_chains = []
         for k in range(first, min(upper + 2, len(path) - 1)):
