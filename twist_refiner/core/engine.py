@@ -248,10 +248,9 @@ def _local_baseline(x: np.ndarray) -> np.ndarray:
     first, last = x[..., :1], x[..., -1:]
     p = np.concatenate((first, first, x, last, last), axis=-1)
     a, b, c, d = p[..., :-4], p[..., 1:-3], p[..., 3:-1], p[..., 4:]
-    # The median of four values is their sum less the largest and the smallest, halved.
-    high = np.maximum(np.maximum(a, b), np.maximum(c, d))
-    low = np.minimum(np.minimum(a, b), np.minimum(c, d))
-    return 0.5 * (a + b + c + d - high - low)
+    # The middle two of four values: the larger of the pairs' minima and the smaller of
+    # their maxima.
+    return 0.5 * (np.maximum(np.minimum(a, b), np.minimum(c, d)) + np.minimum(np.maximum(a, b), np.maximum(c, d)))
 
 
 def _find_jumps(counter, common, other, tau: float):
