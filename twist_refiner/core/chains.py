@@ -147,8 +147,8 @@ class _Skeleton:
             if p is not None:
                 self.children[p].append(i)
         self.depth = [self._depth(i) for i in range(len(self.names))]
-        extent = np.ptp(self.heads, axis=0) if len(self.names) else np.zeros(3)
-        self.size = float(np.linalg.norm(extent))
+        self.extent = np.ptp(self.heads, axis=0) if len(self.names) else np.zeros(3)
+        self.size = float(np.linalg.norm(self.extent))
 
     def _depth(self, i: int) -> int:
         depth = 0
@@ -305,27 +305,29 @@ def _detect_by_hierarchy(skel: _Skeleton) -> list[Chain]:
     if not roots:
         return []
     root = max(roots, key=lambda r: _subtree_size(skel, r))
-    extent = np.ptp(skel.heads, axis=0)
+    paths = _limb_paths(skel, kids)
     best: list[Chain] = []
     for lateral in (0, 1, 2):
-        up = max((a for a in (2, 1, 0) if a != lateral), key=lambda a: extent[a])
+        up = max((a for a in (2, 1, 0) if a != lateral), key=lambda a: skel.extent[a])
         upward = 1.0 if up == 2 else (1.0 if np.mean(skel.heads[:, up]) >= skel.heads[root, up] else -1.0)
-        chains = _mirrored_limbs(skel, kids, root, lateral, up, upward)
+        chains = _mirrored_limbs(skel, kids, paths, root, lateral, up, upward)
         if len(chains) > len(best):
             best = chains
     return best
 
 
-def _mirrored_limbs(skel: _Skeleton, kids: list[list[int]], root: int, lateral: int, up: int, upward: float) -> list[Chain]:
-    """The limb chains when the limbs mirror across axis `lateral` and `up` * `upward` points up."""
-    height = float(np.ptp(skel.heads[:, up]))
+def _mirrored_limbs(
+    skel: _Skeleton, kids: list[list[int]], paths: list[list[int]], root: int, lateral: int, up: int, upward: float
+) -> list[Chain]:
+    """The limb chains among `paths` when the limbs mirror across axis `lateral` and `up` * `upward` points up."""
+    height = float(skel.extent[up])
     if height <= 0.0:
         return []
     tol = _MIRROR * height
     mirror = np.ones(3)
     mirror[lateral] = -1.0
     limbs = []
-    for path in _limb_paths(skel, kids):
+    for path in paths:
         heads = skel.heads[path]
         seg = np.linalg.norm(np.diff(heads, axis=0), axis=1)
         pair = seg[:-1] + seg[1:]
