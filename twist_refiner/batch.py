@@ -47,7 +47,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from . import action_data, anim_io, refine
+from . import action_data, anim_io, refine, rig_chains
 from .core import bvh as core_bvh
 from .core import engine
 from .core import quaternion as Q
@@ -321,14 +321,6 @@ def _armatures() -> list[bpy.types.Object]:
     return out
 
 
-def _chains_for(obj: bpy.types.Object, options: Options) -> list[Chain]:
-    if options.chains is not None:
-        return list(options.chains)
-    from . import rig_chains
-
-    return list(rig_chains.chains_for_object(obj))
-
-
 def _read_rotations(obj: bpy.types.Object, names: list[str]) -> dict[str, action_data.BoneKeys]:
     channels = anim_io.channels_for(obj)
     out = {}
@@ -509,7 +501,7 @@ def process(item: Item, options: Options) -> dict:
                 "chains": [],
             }
             record["armatures"].append(entry)
-            chains = _chains_for(obj, options)
+            chains = list(options.chains if options.chains is not None else rig_chains.chains_for_object(obj))
             if not chains:
                 entry["skipped"] = "no recognizable joint chains (bone names unknown; pass --chains FILE.json)"
                 continue

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from . import action_data, anim_io, results, rig
+from . import action_data, anim_io, results, rig, rig_chains
 from .core import engine
 from .core.chains import Chain
 
@@ -47,12 +47,6 @@ def _frame_limits(scene: bpy.types.Scene, frame_range: str) -> tuple[float, floa
     if frame_range in ("SCENE", "PREVIEW"):
         return float(scene.frame_start), float(scene.frame_end)
     raise RefineError(f"Unknown frame range {frame_range!r}; use one of {', '.join(FRAME_RANGES)}")
-
-
-def _default_chains(obj: bpy.types.Object) -> list[Chain]:
-    from . import rig_chains
-
-    return list(rig_chains.chains_for_object(obj))
 
 
 def _sample_ranges(timeline: np.ndarray, frame_ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
@@ -120,7 +114,7 @@ def refine_object(
         scene = obj.users_scene[0]  # its own scene's frame rate and ranges (a .blend in the batch)
     limits = _frame_limits(scene, frame_range)
     if chains is None:
-        chains = _default_chains(obj)
+        chains = list(rig_chains.chains_for_object(obj))
     if not chains:
         raise RefineError(f'No joint chains found on "{obj.name}"; add chains in the Twist panel')
     try:
