@@ -4,9 +4,12 @@
 #   make test    pure-numpy tests, then the Blender tests on bpy 4.2, 4.5 and 5.0
 #   make build   dist/twist_refiner-0.1.0.zip, built and validated by Blender's own tool
 #
-# Each venv is made once; a stamp file inside it makes later runs skip pip entirely.
+# Each venv is made once, in a cache folder outside the repository (.venvs is a link to it), so a
+# second clone or a second run on the same machine reuses it; a stamp file inside a venv makes later
+# runs skip pip entirely.
 
 PYTHON ?= python3.11
+CACHE  ?= $(or $(XDG_CACHE_HOME),$(HOME)/.cache)/twist_refiner
 VENVS  := .venvs
 PIP_INSTALL = -m pip install --quiet --disable-pip-version-check
 TEST_DEPS := pytest hypothesis
@@ -31,13 +34,16 @@ setup: $(CORE_STAMP) $(STAMP42) $(STAMP45) $(STAMP50)
 venv = test -x $(1)/bin/python || $(PYTHON) -m venv $(1); \
 	$(1)/bin/python $(PIP_INSTALL) $(2) $(TEST_DEPS) && touch $(1)/$(STAMP)
 
-$(CORE_STAMP): Makefile
+$(VENVS):
+	mkdir -p $(CACHE)/venvs && ln -sfn $(CACHE)/venvs $(VENVS)
+
+$(CORE_STAMP): Makefile | $(VENVS)
 	$(call venv,$(VENVS)/core,numpy)
-$(STAMP42): Makefile
+$(STAMP42): Makefile | $(VENVS)
 	$(call venv,$(VENVS)/bpy42,"bpy==4.2.*")
-$(STAMP45): Makefile
+$(STAMP45): Makefile | $(VENVS)
 	$(call venv,$(VENVS)/bpy45,"bpy==4.5.*")
-$(STAMP50): Makefile
+$(STAMP50): Makefile | $(VENVS)
 	$(call venv,$(VENVS)/bpy501,"bpy==5.0.1")
 
 # $(call pytest,LABEL,PYTHON,TESTS): run pytest; "no tests collected" (exit 5) is a failure too.

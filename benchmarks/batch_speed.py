@@ -80,7 +80,7 @@ def main() -> int:
     files = sorted(CMU.glob("*.bvh"))
     if args.limit:
         files = files[: args.limit]
-    import bpy  # noqa: F401  (only to name the version; the batch runs in subprocesses)
+    import bpy
 
     env_user = tempfile.mkdtemp(prefix="twist_refiner_bench_user_")
     os.environ.setdefault("BLENDER_USER_RESOURCES", env_user)

@@ -39,9 +39,21 @@ def main(argv=None) -> int:
     started = time.perf_counter()
     clips = experiment.load(paths)
     full = experiment.run(clips, seeds=args.seeds, threshold=args.threshold)
-    trimmed = experiment.run(experiment.load(paths, drop_first=1), seeds=args.seeds, threshold=args.threshold, estimators=("paper",), protocols=("plain",))
+    trimmed = experiment.run(
+        experiment.load(paths, drop_first=1),
+        seeds=args.seeds,
+        threshold=args.threshold,
+        estimators=("paper",),
+        protocols=("plain",),
+    )
     rates = {
-        every: experiment.run(experiment.load(paths, every=every), seeds=args.seeds, threshold=args.threshold, estimators=("kinematic",), protocols=("plain",))
+        every: experiment.run(
+            experiment.load(paths, every=every),
+            seeds=args.seeds,
+            threshold=args.threshold,
+            estimators=("kinematic",),
+            protocols=("plain",),
+        )
         for every in (2, 4)
     }
     speeds = {e: experiment.throughput(clips, e) for e in engine.ESTIMATORS}

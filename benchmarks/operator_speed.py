@@ -37,7 +37,6 @@ from twist_refiner import action_data, anim_io, rig, rig_chains  # noqa: E402
 from twist_refiner.core import engine, synthetic  # noqa: E402
 from twist_refiner.core import quaternion as Q  # noqa: E402
 
-
 LOADS = {
     "none": None,
     "paper": {"targets": 2, "intervals": (2, 5)},
@@ -142,7 +141,9 @@ def engine_only(obj) -> float:
     geometries = rig.chain_geometries(obj.data, chains)
     render = bpy.context.scene.render
     t0 = time.perf_counter()
-    engine.refine_chains(rotations, chains, geometries, fps=render.fps / render.fps_base, settings=engine.RefineSettings())
+    engine.refine_chains(
+        rotations, chains, geometries, fps=render.fps / render.fps_base, settings=engine.RefineSettings()
+    )
     return time.perf_counter() - t0
 
 
@@ -166,7 +167,9 @@ def main() -> None:
     twist_refiner.register()
     try:
         print(f"Blender {bpy.app.version_string}, {args.frames} frames, 31 bones, {args.repeat} repetitions (median)")
-        print(f"{'variant':<11} {'errors':<6} {'curves':>6} {'keys':>8} {'bare s':>8} {'operator s':>10} {'ratio':>6} {'engine s':>8}  summary")
+        print(
+            f"{'variant':<11} {'errors':<6} {'curves':>6} {'keys':>8} {'bare s':>8} {'operator s':>10} {'ratio':>6} {'engine s':>8}  summary"
+        )
         for (variant, mode), load in itertools.product((("Euler ZYX", "NATIVE"), ("Quaternion", "QUATERNION")), LOADS):
             obj = build(mode, args.frames, np.random.default_rng(1), load)
             curves = chain_curves(obj)
@@ -183,7 +186,9 @@ def main() -> None:
                 curves = chain_curves(obj)
             b, o, e = (statistics.median(t) for t in (bare_t, op_t, engine_t))
             keys = sum(len(c) for c in saved) // 2
-            print(f"{variant:<11} {load:<6} {len(curves):>6} {keys:>8} {b:>8.3f} {o:>10.3f} {o / b:>6.2f} {e:>8.3f}  {summary}")
+            print(
+                f"{variant:<11} {load:<6} {len(curves):>6} {keys:>8} {b:>8.3f} {o:>10.3f} {o / b:>6.2f} {e:>8.3f}  {summary}"
+            )
     finally:
         twist_refiner.unregister()
 

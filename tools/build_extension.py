@@ -101,7 +101,9 @@ def build(output_dir: Path, log: Callable[[str], object] = lambda output: None) 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--output-dir", type=Path, default=REPO_ROOT / "dist", help="where the zip goes (default: dist/)")
+    parser.add_argument(
+        "--output-dir", type=Path, default=REPO_ROOT / "dist", help="where the zip goes (default: dist/)"
+    )
     parser.add_argument("--validate-only", action="store_true", help="validate the staged source, build nothing")
     args = parser.parse_args(argv)
     try:

@@ -199,14 +199,20 @@ class BoneKeys:
 
     def sample(self, frames: np.ndarray) -> np.ndarray:
         """(len(frames), 4) rotations on any frames (other bones' keys), from the curves."""
-        cols = [ck.at(frames)[0] if ck is not None else np.full(len(frames), s) for ck, s in zip(self.curves, self.static)]
+        cols = [
+            ck.at(frames)[0] if ck is not None else np.full(len(frames), s) for ck, s in zip(self.curves, self.static)
+        ]
         return to_quaternions(self.mode, np.stack(cols, axis=-1))
 
 
 def lock_problem(pose_bone: bpy.types.PoseBone) -> str | None:
     """Why the bone's rotation may not be changed (locked channels), or None."""
     locked = [axis for axis, flag in zip("XYZ", pose_bone.lock_rotation) if flag]
-    if pose_bone.rotation_mode in {"QUATERNION", "AXIS_ANGLE"} and pose_bone.lock_rotations_4d and pose_bone.lock_rotation_w:
+    if (
+        pose_bone.rotation_mode in {"QUATERNION", "AXIS_ANGLE"}
+        and pose_bone.lock_rotations_4d
+        and pose_bone.lock_rotation_w
+    ):
         locked.insert(0, "W")
     if not locked:
         return None
@@ -248,7 +254,9 @@ def read_bone(
         # A float64 sum of float32 keys cannot overflow: it is finite exactly when every key is.
         if ck is not None and not np.isfinite(ck.co.sum(dtype=float)):
             bad = int(np.count_nonzero(~np.all(np.isfinite(ck.co), axis=1)))
-            raise KeyDataError(f"{data_path}[{i}] has {bad} key(s) with NaN or infinite values; fix them before refining")
+            raise KeyDataError(
+                f"{data_path}[{i}] has {bad} key(s) with NaN or infinite values; fix them before refining"
+            )
     group = next((fc.group.name for fc in fcurves if fc is not None and fc.group is not None), pose_bone.name)
 
     def in_range(frames: np.ndarray) -> np.ndarray:
@@ -370,7 +378,9 @@ def _automatic_handles(kp, rows: np.ndarray) -> bool:
     """True when every key in `rows` has automatic handles on both sides."""
     if len(rows) * _BULK_READ_SHARE <= len(kp):
         auto = ("AUTO", "AUTO_CLAMPED")
-        return all(k.handle_left_type in auto and k.handle_right_type in auto for k in map(kp.__getitem__, rows.tolist()))
+        return all(
+            k.handle_left_type in auto and k.handle_right_type in auto for k in map(kp.__getitem__, rows.tolist())
+        )
     types = _read_attrs(kp, ("handle_left_type", "handle_right_type"))
     return all(np.isin(t[rows], _AUTO_HANDLES).all() for t in types.values())
 

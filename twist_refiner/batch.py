@@ -21,7 +21,7 @@ if __name__ == "__main__" and not __package__:
     import sys
 
     try:
-        import bpy  # noqa: F401
+        import bpy
     except ImportError:
         sys.exit("twist_refiner/batch.py needs Blender: run it as `blender -b --python twist_refiner/batch.py -- ...`")
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))

@@ -23,7 +23,9 @@ class ANIM_OT_refine_twist(bpy.types.Operator):
     # SKIP_SAVE: a value the caller did not pass comes from the scene settings, not the last run.
     threshold: properties.threshold_property(options={"SKIP_SAVE"})
     estimator: properties.estimator_property(options={"SKIP_SAVE"})
-    frame_range: EnumProperty(name="Frame Range", items=properties.FRAME_RANGE_ITEMS, default="ACTION", options={"SKIP_SAVE"})
+    frame_range: EnumProperty(
+        name="Frame Range", items=properties.FRAME_RANGE_ITEMS, default="ACTION", options={"SKIP_SAVE"}
+    )
     detect_only: BoolProperty(
         name="Detect Only",
         description="Flag twist errors and store them for review without changing any key",

@@ -160,7 +160,9 @@ class TwistMainPanel(_TwistPanel):
             states = [iv.state for iv in action.twist_refiner_results.intervals]
             accepted = states.count("ACCEPTED")
             if accepted or states.count("IGNORED"):
-                wrapped_label(layout, context, f"Refine Twist corrects the {accepted} accepted interval(s) only", icon="INFO")
+                wrapped_label(
+                    layout, context, f"Refine Twist corrects the {accepted} accepted interval(s) only", icon="INFO"
+                )
 
 
 class TwistSettingsPanel(_TwistPanel):
@@ -251,15 +253,22 @@ class TwistResultsPanel(_TwistPanel):
         )
         layout.template_list("TWIST_UL_intervals", "", res, "intervals", res, "active_index", rows=6)
         row = layout.row(align=True)
-        for state, text, icon in (("ACCEPTED", "Accept All", "CHECKMARK"), ("IGNORED", "Ignore All", "CANCEL"),
-                                  ("PENDING", "Reset", "LOOP_BACK")):
+        for state, text, icon in (
+            ("ACCEPTED", "Accept All", "CHECKMARK"),
+            ("IGNORED", "Ignore All", "CANCEL"),
+            ("PENDING", "Reset", "LOOP_BACK"),
+        ):
             op = row.operator("anim.twist_interval_review", text=text, icon=icon)
             op.index = -1
             op.state = state
 
 
-PANELS = (("", TwistMainPanel), ("_settings", TwistSettingsPanel), ("_chains", TwistChainsPanel),
-          ("_results", TwistResultsPanel))
+PANELS = (
+    ("", TwistMainPanel),
+    ("_settings", TwistSettingsPanel),
+    ("_chains", TwistChainsPanel),
+    ("_results", TwistResultsPanel),
+)
 """(class name suffix, mixin): the first is the parent, the others its sub-panels."""
 
 

@@ -146,10 +146,16 @@ def refine_object(
     }
     for chain, names in moving.items():
         if names:
-            warn(f"Skipped chain {chain.parent} > {chain.child}: " + ", ".join(f'"{n}"' for n in names) + " between them rotates")
+            warn(
+                f"Skipped chain {chain.parent} > {chain.child}: "
+                + ", ".join(f'"{n}"' for n in names)
+                + " between them rotates"
+            )
     used = [c for c in used if not moving[c]]
     if not used:
-        raise RefineError("Every chain spans a rotating bone between parent and child; pick direct children in the Twist panel")
+        raise RefineError(
+            "Every chain spans a rotating bone between parent and child; pick direct children in the Twist panel"
+        )
     bones = list(dict.fromkeys(n for c in used for n in (c.parent, c.child)))
     for name in bones:
         if keys[name].filled:
@@ -193,7 +199,9 @@ def refine_object(
 
     intervals = {
         c: [
-            results.FrameInterval(c.parent, c.child, frame(iv.first), frame(iv.last), iv.peak, iv.confidence, iv.corrected)
+            results.FrameInterval(
+                c.parent, c.child, frame(iv.first), frame(iv.last), iv.peak, iv.confidence, iv.corrected
+            )
             for iv in r.intervals
         ]
         for c, r in chain_results.items()
@@ -215,7 +223,9 @@ def refine_object(
                     unkeyed[rows] = False
                     lost = int(np.count_nonzero(action_data.moved(current[name], rotations[name]) & unkeyed))
                 if lost:
-                    warn(f'"{name}" has no keys on {lost} corrected frame(s) where other chain bones do; those were not changed')
+                    warn(
+                        f'"{name}" has no keys on {lost} corrected frame(s) where other chain bones do; those were not changed'
+                    )
                 if plan is not None:
                     problem = action_data.lock_problem(obj.pose.bones[name])
                     if problem:

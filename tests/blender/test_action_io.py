@@ -155,7 +155,11 @@ def test_tweak_mode_is_not_editable(import_bvh, cmu_clip) -> None:
 def test_chain_geometry_follows_the_bone_heads(import_bvh, cmu_clip) -> None:
     obj = import_bvh(cmu_clip("09_03"), frames=(2, 11))
     bones = obj.data.bones
-    for chain in (Chain("LeftArm", "LeftForeArm", "LeftHand"), Chain("LHipJoint", "LeftUpLeg", "LeftLeg"), Chain("LeftForeArm", "LeftHand")):
+    for chain in (
+        Chain("LeftArm", "LeftForeArm", "LeftHand"),
+        Chain("LHipJoint", "LeftUpLeg", "LeftLeg"),
+        Chain("LeftForeArm", "LeftHand"),
+    ):
         geo = rig.chain_geometry(obj.data, chain)
         p, c = bones[chain.parent], bones[chain.child]
         expected = (p.matrix_local.inverted().to_3x3() @ (c.head_local - p.head_local)).normalized()
@@ -213,7 +217,10 @@ def test_sparse_bezier_curve_stays_sparse_with_its_handles(clean_file) -> None:
         fc.keyframe_points[1].handle_left_type = "FREE"
         fc.keyframe_points[1].handle_right_type = "FREE"
         fc.keyframe_points[1].handle_left.y -= 0.2
-    before = [(raw_co(fc), raw(fc, "handle_left"), raw(fc, "handle_right"), raw(fc, "handle_left_type", 1, np.int32)) for fc in curves]
+    before = [
+        (raw_co(fc), raw(fc, "handle_left"), raw(fc, "handle_right"), raw(fc, "handle_left_type", 1, np.int32))
+        for fc in curves
+    ]
 
     keys = action_data.read_bone(channels, obj.pose.bones["Arm"], None)
     assert keys.filled == 0 and list(keys.frames) == list(frames)

@@ -74,8 +74,10 @@ def test_cmu_hierarchy_fallback_when_names_are_unknown(import_bvh, cmu_clip) -> 
 
 
 def test_unrecognized_rig_gives_no_chains_and_the_reset_operator_says_why(clean_file, capsys) -> None:
-    bones = [(f"Tentacle{i}", f"Tentacle{i - 1}" if i else None, (0.0, 0.0, 0.3 * i), (0.0, 0.0, 0.3 * i + 0.3))
-             for i in range(8)]
+    bones = [
+        (f"Tentacle{i}", f"Tentacle{i - 1}" if i else None, (0.0, 0.0, 0.3 * i), (0.0, 0.0, 0.3 * i + 0.3))
+        for i in range(8)
+    ]
     obj = build_armature("tentacle", bones)
     assert rig_chains.chains_for_object(obj) == []
     found = rig_chains.detect(obj.data)

@@ -103,7 +103,11 @@ def test_zip_installs_and_operator_is_callable(built_zip: Path, tmp_path: Path, 
     env["BLENDER_USER_RESOURCES"] = str(tmp_path / "user")
     done = subprocess.run(
         [sys.executable, str(script), str(built_zip), EXTENSION_MODULE, str(clip) if clip.is_file() else ""],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert done.returncode == 0, f"Blender exited with {done.returncode}:\n{done.stdout}\n{done.stderr}"
     (line,) = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]

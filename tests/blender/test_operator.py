@@ -82,7 +82,9 @@ def inject(obj, chain: Chain, first: int, last: int, degrees: float) -> None:
     frames, parent = bone_quats(obj, chain.parent)
     _frames, child = bone_quats(obj, chain.child)
     rows = (frames >= first) & (frames <= last)
-    new_parent, new_child = engine.add_twist(parent, child, rig.chain_geometry(obj.data, chain), np.where(rows, np.radians(degrees), 0.0))
+    new_parent, new_child = engine.add_twist(
+        parent, child, rig.chain_geometry(obj.data, chain), np.where(rows, np.radians(degrees), 0.0)
+    )
     write_quats(obj, chain.parent, new_parent, rows)
     write_quats(obj, chain.child, new_child, rows)
 
@@ -120,7 +122,9 @@ def error_bones() -> list[str]:
 def clip(import_bvh, cmu_clip):
     def make(rotate_mode: str = "NATIVE", frames: tuple[int, int] = (2, 121)):
         obj = import_bvh(cmu_clip("09_03"), frames=frames, rotate_mode=rotate_mode)
-        rig_chains.fill(obj.data, [Chain("LeftShoulder", "LeftArm", "LeftForeArm"), ARM, Chain("LeftForeArm", "LeftHand"), LEG])
+        rig_chains.fill(
+            obj.data, [Chain("LeftShoulder", "LeftArm", "LeftForeArm"), ARM, Chain("LeftForeArm", "LeftHand"), LEG]
+        )
         return obj
 
     return make
@@ -179,7 +183,9 @@ def test_refine_recovers_the_pose_and_touches_nothing_else(twisted, mode: str) -
     assert_recovered(obj, clean)
     after = snapshot(obj)
     touched = {k for k in before if any(f'"{b}"' in k[0] for b in error_bones()) and "rotation" in k[0]}
-    assert_same({k: v for k, v in before.items() if k not in touched}, {k: v for k, v in after.items() if k not in touched})
+    assert_same(
+        {k: v for k, v in before.items() if k not in touched}, {k: v for k, v in after.items() if k not in touched}
+    )
     for name in error_bones():
         _frames, values = read_values(obj, name)
         if mode == "QUATERNION":
@@ -432,7 +438,10 @@ def test_channels_keyed_on_different_frames_work_on_their_union(clip, capfd) -> 
     keep_keys(fx, np.flatnonzero((frames < 60) | (frames > 70)))
     before = snapshot(obj)[(fx.data_path, 0)]
     assert run(obj) == {"FINISHED"}
-    assert '"LeftArm": its rotation channels are keyed on different frames; worked on their union' in capfd.readouterr().out
+    assert (
+        '"LeftArm": its rotation channels are keyed on different frames; worked on their union'
+        in capfd.readouterr().out
+    )
     after = snapshot(obj)[(fx.data_path, 0)]
     assert len(after) == len(before)  # still 109 keys, on the same frames
     assert np.array_equal(after[: len(after) // 3][0::2], before[: len(before) // 3][0::2])

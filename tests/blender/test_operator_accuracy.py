@@ -63,7 +63,9 @@ def test_accuracy_goals_hold_through_the_operator(rotate_mode, clean_file, cmu_d
     errors_stats, collateral = metrics.ErrorStats(), metrics.ChangeStats()
     for path in paths:
         bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
-        assert bpy.ops.import_anim.bvh(filepath=str(path), rotate_mode=rotate_mode, update_scene_fps=True) == {"FINISHED"}
+        assert bpy.ops.import_anim.bvh(filepath=str(path), rotate_mode=rotate_mode, update_scene_fps=True) == {
+            "FINISHED"
+        }
         obj = bpy.context.active_object
         chains = rig_chains.chains_for_object(obj)
         assert len(chains) == 10, path.name
@@ -80,7 +82,10 @@ def test_accuracy_goals_hold_through_the_operator(rotate_mode, clean_file, cmu_d
         for err in errors:
             span = slice(err.first, err.last + 1)
             bone = err.chain.parent
-            errors_stats.add(metrics.error_degrees(corrupted[bone][span], truth[bone][span]), metrics.error_degrees(refined[bone][span], truth[bone][span]))
+            errors_stats.add(
+                metrics.error_degrees(corrupted[bone][span], truth[bone][span]),
+                metrics.error_degrees(refined[bone][span], truth[bone][span]),
+            )
         for b in bones:
             untouched = ~masks.get(b, np.zeros(len(truth[b]), dtype=bool))
             collateral.add(metrics.error_degrees(refined[b], truth[b])[untouched])

@@ -111,8 +111,10 @@ def _run_child(space: str) -> dict:
         [sys.executable, __file__, space], cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=300
     )
     lines = [line for line in proc.stdout.splitlines() if line.startswith("PANEL-REPORT ")]
-    assert proc.returncode == 0 and lines, f"rc={proc.returncode}\nstdout:\n{proc.stdout[-3000:]}\nstderr:\n{proc.stderr[-3000:]}"
-    return json.loads(lines[-1][len("PANEL-REPORT "):])
+    assert proc.returncode == 0 and lines, (
+        f"rc={proc.returncode}\nstdout:\n{proc.stdout[-3000:]}\nstderr:\n{proc.stderr[-3000:]}"
+    )
+    return json.loads(lines[-1][len("PANEL-REPORT ") :])
 
 
 @pytest.mark.parametrize("space", list(EDITORS))
@@ -180,8 +182,10 @@ def _child(space: str) -> None:
     action = rig.animation_data.action
     results.store(
         action,
-        [results.FrameInterval("LeftArm", "LeftForeArm", f, f + 5, p, c, False)
-         for f, p, c in ((10, 40.0, 0.9), (20, -90.0, 0.5), (30, 12.0, 0.99))],
+        [
+            results.FrameInterval("LeftArm", "LeftForeArm", f, f + 5, p, c, False)
+            for f, p, c in ((10, 40.0, 0.9), (20, -90.0, 0.5), (30, 12.0, 0.99))
+        ],
         summary="Found 3 intervals on 1 bone, largest 90°, 0.01 s; nothing was changed",
         estimator="kinematic",
         threshold=120.0,

@@ -81,7 +81,9 @@ def test_detect_flags_the_errors_and_changes_nothing(twisted) -> None:
     assert res.detect_only and "nothing was changed" in res.summary
     for chain, (first, last, degrees) in INJECTED.items():
         hits = [iv for _i, iv in intervals_of(obj, chain.parent) if covers(iv, first, last)]
-        assert hits, f"{chain.parent} {first}-{last} not flagged: {[(iv.bone, iv.frame_start, iv.frame_end) for iv in res.intervals]}"
+        assert hits, (
+            f"{chain.parent} {first}-{last} not flagged: {[(iv.bone, iv.frame_start, iv.frame_end) for iv in res.intervals]}"
+        )
         assert abs(abs(hits[0].peak) - abs(degrees)) < 5.0
         assert not hits[0].applied and hits[0].state == "PENDING"
 
@@ -181,7 +183,11 @@ def test_clear_removes_results_and_only_the_addons_markers(twisted) -> None:
     assert bpy.ops.anim.twist_results_clear() == {"FINISHED"}
     assert len(action.twist_refiner_results.intervals) == 0 and action.twist_refiner_results.summary == ""
     assert [(m.name, m.frame) for m in scene.timeline_markers] == [("Mine", 5)]
-    for op in (bpy.ops.anim.twist_results_clear, bpy.ops.anim.twist_interval_review, bpy.ops.anim.twist_interval_select):
+    for op in (
+        bpy.ops.anim.twist_results_clear,
+        bpy.ops.anim.twist_interval_review,
+        bpy.ops.anim.twist_interval_select,
+    ):
         assert not op.poll()
 
 
@@ -193,8 +199,19 @@ def test_results_and_review_survive_save_and_reload(twisted, tmp_path) -> None:
 
     def table(action):
         res = action.twist_refiner_results
-        rows = [(iv.bone, iv.child, iv.frame_start, iv.frame_end, round(iv.peak, 4), round(iv.confidence, 4), iv.state, iv.applied)
-                for iv in res.intervals]
+        rows = [
+            (
+                iv.bone,
+                iv.child,
+                iv.frame_start,
+                iv.frame_end,
+                round(iv.peak, 4),
+                round(iv.confidence, 4),
+                iv.state,
+                iv.applied,
+            )
+            for iv in res.intervals
+        ]
         return rows, res.summary, res.detect_only, res.estimator
 
     saved = table(anim_io.assigned_action(obj)[0])

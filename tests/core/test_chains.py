@@ -35,13 +35,37 @@ LAYOUT: dict[str, tuple[float, float, float]] = {
     "toe": (0.1, -0.1, 0.02),
 }
 PARENT = {
-    "hips": None, "spine": "hips", "chest": "spine", "neck": "chest", "head": "neck",
-    "shoulder": "chest", "upper_arm": "shoulder", "forearm": "upper_arm", "hand": "forearm",
-    "finger": "hand", "thumb": "hand", "hip": "hips", "thigh": "hip", "shin": "thigh",
-    "foot": "shin", "toe": "foot",
+    "hips": None,
+    "spine": "hips",
+    "chest": "spine",
+    "neck": "chest",
+    "head": "neck",
+    "shoulder": "chest",
+    "upper_arm": "shoulder",
+    "forearm": "upper_arm",
+    "hand": "forearm",
+    "finger": "hand",
+    "thumb": "hand",
+    "hip": "hips",
+    "thigh": "hip",
+    "shin": "thigh",
+    "foot": "shin",
+    "toe": "foot",
 }
-NEXT = {"hips": "spine", "spine": "chest", "chest": "neck", "neck": "head", "shoulder": "upper_arm", "upper_arm": "forearm",
-        "forearm": "hand", "hand": "finger", "hip": "thigh", "thigh": "shin", "shin": "foot", "foot": "toe"}
+NEXT = {
+    "hips": "spine",
+    "spine": "chest",
+    "chest": "neck",
+    "neck": "head",
+    "shoulder": "upper_arm",
+    "upper_arm": "forearm",
+    "forearm": "hand",
+    "hand": "finger",
+    "hip": "thigh",
+    "thigh": "shin",
+    "shin": "foot",
+    "foot": "toe",
+}
 LEAF_TAIL = {"head": (0, 0, 0.15), "finger": (0.06, 0, 0), "thumb": (0.03, -0.03, 0), "toe": (0, -0.07, 0)}
 CENTRE = ("hips", "spine", "chest", "neck", "head")
 SIDED = ("hip", "shoulder", "upper_arm", "forearm", "hand", "finger", "thumb", "thigh", "shin", "foot", "toe")
@@ -111,7 +135,11 @@ def humanoid_bones(family: Family) -> list[tuple[str, str | None, np.ndarray, np
                         parent = _fmt(family.inline[parent_role], side) if side else family.inline[parent_role]
                 head = _head(role, side)
                 nxt = _nearest_child(names, role)
-                tail = _head(nxt, side if nxt in SIDED else None) if nxt else head + np.array(LEAF_TAIL.get(role, (0, 0, 0.1)))
+                tail = (
+                    _head(nxt, side if nxt in SIDED else None)
+                    if nxt
+                    else head + np.array(LEAF_TAIL.get(role, (0, 0, 0.1)))
+                )
                 if names is family.names and role in family.inline:
                     mid = (head + tail) / 2
                     bones.append((name, parent, head, mid))
@@ -156,10 +184,24 @@ def records(bones) -> list[tuple[str, str | None, np.ndarray]]:
 
 
 CMU = Family(
-    {"hips": "Hips", "spine": "Spine", "chest": "Spine1", "neck": "Neck", "head": "Head", "hip": "{S}HipJoint",
-     "shoulder": "{Side}Shoulder", "upper_arm": "{Side}Arm", "forearm": "{Side}ForeArm", "hand": "{Side}Hand",
-     "finger": "{Side}FingerBase", "thumb": "{S}Thumb", "thigh": "{Side}UpLeg", "shin": "{Side}Leg",
-     "foot": "{Side}Foot", "toe": "{Side}ToeBase"}
+    {
+        "hips": "Hips",
+        "spine": "Spine",
+        "chest": "Spine1",
+        "neck": "Neck",
+        "head": "Head",
+        "hip": "{S}HipJoint",
+        "shoulder": "{Side}Shoulder",
+        "upper_arm": "{Side}Arm",
+        "forearm": "{Side}ForeArm",
+        "hand": "{Side}Hand",
+        "finger": "{Side}FingerBase",
+        "thumb": "{S}Thumb",
+        "thigh": "{Side}UpLeg",
+        "shin": "{Side}Leg",
+        "foot": "{Side}Foot",
+        "toe": "{Side}ToeBase",
+    }
 )
 
 
@@ -169,10 +211,23 @@ def _mixamo(prefix: str) -> Family:
     return Family(n)
 
 
-_RIGIFY = {"hips": "{P}spine", "spine": "{P}spine.001", "chest": "{P}spine.003", "neck": "{P}spine.004", "head": "{P}spine.006",
-           "shoulder": "{P}shoulder.{S}", "upper_arm": "{P}upper_arm.{S}", "forearm": "{P}forearm.{S}",
-           "hand": "{P}hand.{S}", "finger": "{P}f_middle.01.{S}", "thumb": "{P}thumb.01.{S}", "thigh": "{P}thigh.{S}",
-           "shin": "{P}shin.{S}", "foot": "{P}foot.{S}", "toe": "{P}toe.{S}"}
+_RIGIFY = {
+    "hips": "{P}spine",
+    "spine": "{P}spine.001",
+    "chest": "{P}spine.003",
+    "neck": "{P}spine.004",
+    "head": "{P}spine.006",
+    "shoulder": "{P}shoulder.{S}",
+    "upper_arm": "{P}upper_arm.{S}",
+    "forearm": "{P}forearm.{S}",
+    "hand": "{P}hand.{S}",
+    "finger": "{P}f_middle.01.{S}",
+    "thumb": "{P}thumb.01.{S}",
+    "thigh": "{P}thigh.{S}",
+    "shin": "{P}shin.{S}",
+    "foot": "{P}foot.{S}",
+    "toe": "{P}toe.{S}",
+}
 
 
 def _rigify(prefix: str) -> dict[str, str]:
@@ -185,79 +240,209 @@ FAMILIES: dict[str, Family] = {
     "mixamo_numbered": _mixamo("mixamorig12:"),
     "rigify_def": Family(
         _rigify("DEF-"),
-        inline={"upper_arm": "DEF-upper_arm.{S}.001", "forearm": "DEF-forearm.{S}.001",
-                "thigh": "DEF-thigh.{S}.001", "shin": "DEF-shin.{S}.001"},
+        inline={
+            "upper_arm": "DEF-upper_arm.{S}.001",
+            "forearm": "DEF-forearm.{S}.001",
+            "thigh": "DEF-thigh.{S}.001",
+            "shin": "DEF-shin.{S}.001",
+        },
         copies=[_rigify("ORG-")],
-        loose=[("upper_arm_fk.{S}", "shoulder"), ("upper_arm_ik.{S}", None), ("hand_ik.{S}", None),
-               ("MCH-upper_arm_ik.{S}", None), ("upper_arm_tweak.{S}", "upper_arm")],
+        loose=[
+            ("upper_arm_fk.{S}", "shoulder"),
+            ("upper_arm_ik.{S}", None),
+            ("hand_ik.{S}", None),
+            ("MCH-upper_arm_ik.{S}", None),
+            ("upper_arm_tweak.{S}", "upper_arm"),
+        ],
     ),
     "rigify_org": Family(_rigify("ORG-")),
     "unreal": Family(
-        {"hips": "pelvis", "spine": "spine_01", "chest": "spine_03", "neck": "neck_01", "head": "head",
-         "shoulder": "clavicle_{s}", "upper_arm": "upperarm_{s}", "forearm": "lowerarm_{s}", "hand": "hand_{s}",
-         "finger": "middle_01_{s}", "thumb": "thumb_01_{s}", "thigh": "thigh_{s}", "shin": "calf_{s}",
-         "foot": "foot_{s}", "toe": "ball_{s}"},
-        helpers={"upperarm_twist_01_{s}": "upper_arm", "lowerarm_twist_01_{s}": "forearm",
-                 "thigh_twist_01_{s}": "thigh", "calf_twist_01_{s}": "shin"},
+        {
+            "hips": "pelvis",
+            "spine": "spine_01",
+            "chest": "spine_03",
+            "neck": "neck_01",
+            "head": "head",
+            "shoulder": "clavicle_{s}",
+            "upper_arm": "upperarm_{s}",
+            "forearm": "lowerarm_{s}",
+            "hand": "hand_{s}",
+            "finger": "middle_01_{s}",
+            "thumb": "thumb_01_{s}",
+            "thigh": "thigh_{s}",
+            "shin": "calf_{s}",
+            "foot": "foot_{s}",
+            "toe": "ball_{s}",
+        },
+        helpers={
+            "upperarm_twist_01_{s}": "upper_arm",
+            "lowerarm_twist_01_{s}": "forearm",
+            "thigh_twist_01_{s}": "thigh",
+            "calf_twist_01_{s}": "shin",
+        },
         loose=[("ik_hand_{s}", None), ("ik_foot_{s}", None)],
     ),
     "character_creator": Family(
-        {"hips": "CC_Base_Hip", "spine": "CC_Base_Waist", "chest": "CC_Base_Spine02", "neck": "CC_Base_NeckTwist01",
-         "head": "CC_Base_Head", "shoulder": "CC_Base_{S}_Clavicle", "upper_arm": "CC_Base_{S}_Upperarm",
-         "forearm": "CC_Base_{S}_Forearm", "hand": "CC_Base_{S}_Hand", "finger": "CC_Base_{S}_Mid1",
-         "thumb": "CC_Base_{S}_Thumb1", "thigh": "CC_Base_{S}_Thigh", "shin": "CC_Base_{S}_Calf",
-         "foot": "CC_Base_{S}_Foot", "toe": "CC_Base_{S}_ToeBase"},
-        helpers={"CC_Base_{S}_UpperarmTwist01": "upper_arm", "CC_Base_{S}_ForearmTwist01": "forearm",
-                 "CC_Base_{S}_ThighTwist01": "thigh", "CC_Base_{S}_CalfTwist01": "shin",
-                 "CC_Base_{S}_ElbowShareBone": "forearm"},
+        {
+            "hips": "CC_Base_Hip",
+            "spine": "CC_Base_Waist",
+            "chest": "CC_Base_Spine02",
+            "neck": "CC_Base_NeckTwist01",
+            "head": "CC_Base_Head",
+            "shoulder": "CC_Base_{S}_Clavicle",
+            "upper_arm": "CC_Base_{S}_Upperarm",
+            "forearm": "CC_Base_{S}_Forearm",
+            "hand": "CC_Base_{S}_Hand",
+            "finger": "CC_Base_{S}_Mid1",
+            "thumb": "CC_Base_{S}_Thumb1",
+            "thigh": "CC_Base_{S}_Thigh",
+            "shin": "CC_Base_{S}_Calf",
+            "foot": "CC_Base_{S}_Foot",
+            "toe": "CC_Base_{S}_ToeBase",
+        },
+        helpers={
+            "CC_Base_{S}_UpperarmTwist01": "upper_arm",
+            "CC_Base_{S}_ForearmTwist01": "forearm",
+            "CC_Base_{S}_ThighTwist01": "thigh",
+            "CC_Base_{S}_CalfTwist01": "shin",
+            "CC_Base_{S}_ElbowShareBone": "forearm",
+        },
     ),
     "daz_genesis8": Family(
-        {"hips": "hip", "spine": "abdomenLower", "chest": "chestUpper", "neck": "neckLower", "head": "head",
-         "shoulder": "{s}Collar", "upper_arm": "{s}ShldrBend", "forearm": "{s}ForearmBend", "hand": "{s}Hand",
-         "finger": "{s}Mid1", "thumb": "{s}Thumb1", "thigh": "{s}ThighBend", "shin": "{s}Shin", "foot": "{s}Foot",
-         "toe": "{s}Toe"},
+        {
+            "hips": "hip",
+            "spine": "abdomenLower",
+            "chest": "chestUpper",
+            "neck": "neckLower",
+            "head": "head",
+            "shoulder": "{s}Collar",
+            "upper_arm": "{s}ShldrBend",
+            "forearm": "{s}ForearmBend",
+            "hand": "{s}Hand",
+            "finger": "{s}Mid1",
+            "thumb": "{s}Thumb1",
+            "thigh": "{s}ThighBend",
+            "shin": "{s}Shin",
+            "foot": "{s}Foot",
+            "toe": "{s}Toe",
+        },
         inline={"upper_arm": "{s}ShldrTwist", "forearm": "{s}ForearmTwist", "thigh": "{s}ThighTwist"},
     ),
     "daz_genesis3": Family(
-        {"hips": "hip", "spine": "abdomen", "chest": "chest", "neck": "neck", "head": "head",
-         "shoulder": "{s}Collar", "upper_arm": "{s}Shldr", "forearm": "{s}ForeArm", "hand": "{s}Hand",
-         "finger": "{s}Index1", "thigh": "{s}Thigh", "shin": "{s}Shin", "foot": "{s}Foot", "toe": "{s}Toe"}
+        {
+            "hips": "hip",
+            "spine": "abdomen",
+            "chest": "chest",
+            "neck": "neck",
+            "head": "head",
+            "shoulder": "{s}Collar",
+            "upper_arm": "{s}Shldr",
+            "forearm": "{s}ForeArm",
+            "hand": "{s}Hand",
+            "finger": "{s}Index1",
+            "thigh": "{s}Thigh",
+            "shin": "{s}Shin",
+            "foot": "{s}Foot",
+            "toe": "{s}Toe",
+        }
     ),
     "biped": Family(
-        {"hips": "Bip01 Pelvis", "spine": "Bip01 Spine", "chest": "Bip01 Spine1", "neck": "Bip01 Neck",
-         "head": "Bip01 Head", "shoulder": "Bip01 {S} Clavicle", "upper_arm": "Bip01 {S} UpperArm",
-         "forearm": "Bip01 {S} Forearm", "hand": "Bip01 {S} Hand", "finger": "Bip01 {S} Finger2",
-         "thigh": "Bip01 {S} Thigh", "shin": "Bip01 {S} Calf",
-         "foot": "Bip01 {S} Foot", "toe": "Bip01 {S} Toe0"},
+        {
+            "hips": "Bip01 Pelvis",
+            "spine": "Bip01 Spine",
+            "chest": "Bip01 Spine1",
+            "neck": "Bip01 Neck",
+            "head": "Bip01 Head",
+            "shoulder": "Bip01 {S} Clavicle",
+            "upper_arm": "Bip01 {S} UpperArm",
+            "forearm": "Bip01 {S} Forearm",
+            "hand": "Bip01 {S} Hand",
+            "finger": "Bip01 {S} Finger2",
+            "thigh": "Bip01 {S} Thigh",
+            "shin": "Bip01 {S} Calf",
+            "foot": "Bip01 {S} Foot",
+            "toe": "Bip01 {S} Toe0",
+        },
         helpers={"Bip01 {S} UpArmTwist": "upper_arm", "Bip01 {S} ForeTwist": "forearm"},
     ),
     "biped_001": Family(
-        {"hips": "Bip001 Pelvis", "upper_arm": "Bip001 {S} UpperArm", "forearm": "Bip001 {S} Forearm",
-         "hand": "Bip001 {S} Hand", "thigh": "Bip001 {S} Thigh", "shin": "Bip001 {S} Calf", "foot": "Bip001 {S} Foot"},
+        {
+            "hips": "Bip001 Pelvis",
+            "upper_arm": "Bip001 {S} UpperArm",
+            "forearm": "Bip001 {S} Forearm",
+            "hand": "Bip001 {S} Hand",
+            "thigh": "Bip001 {S} Thigh",
+            "shin": "Bip001 {S} Calf",
+            "foot": "Bip001 {S} Foot",
+        },
         helpers={"Bip001 {S} UpArmTwist": "upper_arm"},
     ),
     "dot_l": Family(
-        {"hips": "hips", "chest": "chest", "shoulder": "shoulder.{S}", "upper_arm": "upper_arm.{S}",
-         "forearm": "forearm.{S}", "hand": "hand.{S}", "thigh": "thigh.{S}", "shin": "shin.{S}",
-         "foot": "foot.{S}", "toe": "toe.{S}"},
+        {
+            "hips": "hips",
+            "chest": "chest",
+            "shoulder": "shoulder.{S}",
+            "upper_arm": "upper_arm.{S}",
+            "forearm": "forearm.{S}",
+            "hand": "hand.{S}",
+            "thigh": "thigh.{S}",
+            "shin": "shin.{S}",
+            "foot": "foot.{S}",
+            "toe": "toe.{S}",
+        },
         helpers={"upper_arm_twist.{S}": "upper_arm", "forearm_roll.{S}": "forearm"},
     ),
     "underscore_lower": Family(
-        {"hips": "pelvis", "chest": "chest", "upper_arm": "upper_arm_{s}", "forearm": "forearm_{s}",
-         "hand": "hand_{s}", "thigh": "thigh_{s}", "shin": "shin_{s}", "foot": "foot_{s}"}
+        {
+            "hips": "pelvis",
+            "chest": "chest",
+            "upper_arm": "upper_arm_{s}",
+            "forearm": "forearm_{s}",
+            "hand": "hand_{s}",
+            "thigh": "thigh_{s}",
+            "shin": "shin_{s}",
+            "foot": "foot_{s}",
+        }
     ),
     "underscore_upper_dash": Family(
-        {"hips": "Hips", "shoulder": "Clavicle-{S}", "upper_arm": "UpperArm_{S}", "forearm": "LowerArm_{S}",
-         "hand": "Hand_{S}", "thigh": "UpperLeg-{S}", "shin": "LowerLeg-{S}", "foot": "Foot-{S}", "toe": "Toe-{S}"}
+        {
+            "hips": "Hips",
+            "shoulder": "Clavicle-{S}",
+            "upper_arm": "UpperArm_{S}",
+            "forearm": "LowerArm_{S}",
+            "hand": "Hand_{S}",
+            "thigh": "UpperLeg-{S}",
+            "shin": "LowerLeg-{S}",
+            "foot": "Foot-{S}",
+            "toe": "Toe-{S}",
+        }
     ),
     "prefix_l": Family(
-        {"hips": "Pelvis", "chest": "Chest", "shoulder": "{S}_Shoulder", "upper_arm": "{S}_UpperArm",
-         "forearm": "{S}_ForeArm", "hand": "{S}_Hand", "finger": "{S}_Index1", "thigh": "{S}_Thigh",
-         "shin": "{S}_Shin", "foot": "{S}_Foot", "toe": "{S}_Toe"}
+        {
+            "hips": "Pelvis",
+            "chest": "Chest",
+            "shoulder": "{S}_Shoulder",
+            "upper_arm": "{S}_UpperArm",
+            "forearm": "{S}_ForeArm",
+            "hand": "{S}_Hand",
+            "finger": "{S}_Index1",
+            "thigh": "{S}_Thigh",
+            "shin": "{S}_Shin",
+            "foot": "{S}_Foot",
+            "toe": "{S}_Toe",
+        }
     ),
     "left_right_words": Family(
-        {"hips": "Hips", "chest": "Chest", "upper_arm": "Upper_Arm_{Side}", "forearm": "Forearm_{Side}",
-         "hand": "Hand_{Side}", "thigh": "Thigh_{Side}", "shin": "Shin_{Side}", "foot": "Foot_{Side}"}
+        {
+            "hips": "Hips",
+            "chest": "Chest",
+            "upper_arm": "Upper_Arm_{Side}",
+            "forearm": "Forearm_{Side}",
+            "hand": "Hand_{Side}",
+            "thigh": "Thigh_{Side}",
+            "shin": "Shin_{Side}",
+            "foot": "Foot_{Side}",
+        }
     ),
 }
 
@@ -315,7 +500,9 @@ def test_hierarchy_fallback_ignores_leaf_twist_helpers() -> None:
     named = humanoid_bones(FAMILIES["unreal"])
     rename = {b[0]: f"b{i}" for i, b in enumerate(named)}
     found = detect_chains([(rename[n], rename.get(p) if p else None, h) for n, p, h, _t in named])
-    expected = [Chain(rename[c.parent], rename[c.child], rename[c.grandchild]) for c in expected_chains(FAMILIES["unreal"])]
+    expected = [
+        Chain(rename[c.parent], rename[c.child], rename[c.grandchild]) for c in expected_chains(FAMILIES["unreal"])
+    ]
     assert found.method == "hierarchy"
     assert found.chains == expected
 
@@ -342,8 +529,9 @@ def test_hierarchy_fallback_reads_the_rig_in_its_own_axes(axes) -> None:
 def test_fallback_does_not_depend_on_scale_or_offset() -> None:
     named = humanoid_bones(CMU)
     rename = {b[0]: f"j{i}" for i, b in enumerate(named)}
-    scaled = [(rename[n], rename.get(p) if p else None, np.asarray(h) * 37.0 + (0.0, 2.0, 5.0))
-              for n, p, h, _t in named]
+    scaled = [
+        (rename[n], rename.get(p) if p else None, np.asarray(h) * 37.0 + (0.0, 2.0, 5.0)) for n, p, h, _t in named
+    ]
     assert len(detect_chains(scaled)) == 10
 
 
@@ -352,7 +540,8 @@ def test_fallback_does_not_depend_on_scale_or_offset() -> None:
     [
         [("Bone", None, (0, 0, 0))],
         [(f"Tentacle{i}", f"Tentacle{i - 1}" if i else None, (0.0, 0.0, 0.3 * i)) for i in range(12)],
-        [("Root", None, (0, 0, 0))] + [(f"Tail{i}", "Root" if i == 0 else f"Tail{i - 1}", (0, 0.2 * (i + 1), 0.5)) for i in range(6)],
+        [("Root", None, (0, 0, 0))]
+        + [(f"Tail{i}", "Root" if i == 0 else f"Tail{i - 1}", (0, 0.2 * (i + 1), 0.5)) for i in range(6)],
     ],
     ids=["single_bone", "tentacle", "tail"],
 )
@@ -375,7 +564,9 @@ def test_only_one_side_named() -> None:
 
 
 def test_missing_hand_ends_the_arm_chains() -> None:
-    bones = [b for b in records(humanoid_bones(CMU)) if "Hand" not in b[0] and "Finger" not in b[0] and "Thumb" not in b[0]]
+    bones = [
+        b for b in records(humanoid_bones(CMU)) if "Hand" not in b[0] and "Finger" not in b[0] and "Thumb" not in b[0]
+    ]
     found = detect_chains(bones)
     assert Chain("LeftArm", "LeftForeArm", None) in found.chains
     assert not any(c.parent == "LeftForeArm" for c in found)

@@ -58,14 +58,21 @@ unit = st.tuples(*[st.floats(-1, 1, allow_nan=False)] * 4).filter(lambda v: np.l
 
 
 @settings(max_examples=50)
-@given(st.lists(unit, min_size=5, max_size=5), st.lists(unit, min_size=5, max_size=5), unit, st.lists(st.floats(-4, 4), min_size=5, max_size=5))
+@given(
+    st.lists(unit, min_size=5, max_size=5),
+    st.lists(unit, min_size=5, max_size=5),
+    unit,
+    st.lists(st.floats(-4, 4), min_size=5, max_size=5),
+)
 def test_add_twist_keeps_the_child_global_orientation(ps, cs, rest, offsets):
     geom = engine.ChainGeometry(Q.normalize_vector(np.array(rest[1:]) + [0, 1e-3, 0]), Q.normalize(np.array(rest)))
     p, c = Q.normalize(np.array(ps)), Q.normalize(np.array(cs))
     p2, c2 = engine.add_twist(p, c, geom, np.array(offsets))
     assert np.all(np.degrees(Q.angle_between(child_global(p2, c2, geom), child_global(p, c, geom))) < 1e-6)
     # and the parent changed by a pure twist of exactly the offset
-    np.testing.assert_allclose(np.abs(Q.wrap(Q.twist_angle(Q.multiply(Q.conjugate(p), p2), geom.axis) - offsets)), 0, atol=1e-9)
+    np.testing.assert_allclose(
+        np.abs(Q.wrap(Q.twist_angle(Q.multiply(Q.conjugate(p), p2), geom.axis) - offsets)), 0, atol=1e-9
+    )
 
 
 @pytest.mark.parametrize("estimator", engine.ESTIMATORS)
@@ -199,9 +206,17 @@ def test_paper_estimator_fails_near_collinear_where_kinematic_does_not():
     # the azimuth of the grandchild vector swings wildly, the child's twist does not.
     parent, _ = limb_motion(3.0, 120.0, seed=10)
     jitter = np.random.default_rng(0).normal(0.0, np.radians(0.1), size=(len(parent), 3))
-    child = Q.multiply(Q.from_axis_angle([1.0, 0.0, 0.0], np.radians(0.5) * np.ones(len(parent))), Q.from_axis_angle(jitter, np.linalg.norm(jitter, axis=1)))
+    child = Q.multiply(
+        Q.from_axis_angle([1.0, 0.0, 0.0], np.radians(0.5) * np.ones(len(parent))),
+        Q.from_axis_angle(jitter, np.linalg.norm(jitter, axis=1)),
+    )
     geom = engine.ChainGeometry(AXIS, Q.identity(), AXIS)
-    bad_p, bad_c = engine.add_twist(parent, child, geom, np.where((np.arange(len(parent)) >= 100) & (np.arange(len(parent)) < 120), np.radians(60.0), 0.0))
+    bad_p, bad_c = engine.add_twist(
+        parent,
+        child,
+        geom,
+        np.where((np.arange(len(parent)) >= 100) & (np.arange(len(parent)) < 120), np.radians(60.0), 0.0),
+    )
     paper = engine.refine_chain(bad_p, bad_c, geom, fps=120.0, settings=engine.RefineSettings(estimator="paper"))
     kinematic = engine.refine_chain(bad_p, bad_c, geom, fps=120.0)
     assert metrics.error_degrees(paper.parent, parent).mean() > 5.0  # false jumps accumulate into drift
@@ -237,7 +252,7 @@ def test_refine_chains_runs_root_first_and_keeps_other_bones():
     forearm = limb_motion(3.0, 120.0, seed=2)[1]
     rotations = {"Shoulder": shoulder, "Arm": arm, "ForeArm": forearm, "Head": Q.identity((len(arm),))}
     chains = [Chain("Shoulder", "Arm"), Chain("Arm", "ForeArm")]
-    geoms = {c: GEOMETRY for c in chains}
+    geoms = dict.fromkeys(chains, GEOMETRY)
     offset = np.zeros(len(arm))
     offset[100:110] = np.radians(70.0)
     bad = dict(rotations)

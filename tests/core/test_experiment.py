@@ -34,7 +34,10 @@ def test_intervals_follow_the_protocol():
 
 def test_injection_is_seeded_and_compensates_the_child():
     n = 200
-    rot = {b: Q.normalize(np.random.default_rng(i).normal(size=(n, 4))) for i, b in enumerate(["LeftUpLeg", "LeftLeg", "RightUpLeg", "RightLeg"])}
+    rot = {
+        b: Q.normalize(np.random.default_rng(i).normal(size=(n, 4)))
+        for i, b in enumerate(["LeftUpLeg", "LeftLeg", "RightUpLeg", "RightLeg"])
+    }
     geoms = {c: engine.ChainGeometry(np.array([0.0, -1.0, 0.0])) for c in LEGS}
     a, errs_a = synthetic.inject_level_shifts(rot, LEGS, geoms, np.random.default_rng(5))
     b, errs_b = synthetic.inject_level_shifts(rot, LEGS, geoms, np.random.default_rng(5))
@@ -45,7 +48,9 @@ def test_injection_is_seeded_and_compensates_the_child():
         before = Q.multiply(rot[err.chain.parent], rot[err.chain.child])[span]
         after = Q.multiply(a[err.chain.parent], a[err.chain.child])[span]
         assert metrics.error_degrees(before, after).max() < 1e-6
-        np.testing.assert_allclose(metrics.error_degrees(a[err.chain.parent], rot[err.chain.parent])[span], abs(err.offset), atol=1e-6)
+        np.testing.assert_allclose(
+            metrics.error_degrees(a[err.chain.parent], rot[err.chain.parent])[span], abs(err.offset), atol=1e-6
+        )
     masks = synthetic.error_masks(errs_a, n)
     assert sum(m.sum() for m in masks.values()) == 2 * sum(e.last - e.first + 1 for e in errs_a)
 
@@ -83,7 +88,9 @@ def test_cmu_chains_are_the_papers_targets(cmu_paths):
 
 @pytest.mark.cmu
 def test_default_estimator_meets_the_accuracy_goals_on_cmu(cmu_paths):
-    result = experiment.run(experiment.load(cmu_paths), estimators=("kinematic",), protocols=("plain", "natural"), seeds=(0,))
+    result = experiment.run(
+        experiment.load(cmu_paths), estimators=("kinematic",), protocols=("plain", "natural"), seeds=(0,)
+    )
     plain, natural = result["plain"]["kinematic"], result["natural"]["kinematic"]
     s = plain.overall.summary()
     assert s["fsr"] >= 99.5 and s["mae_after"] <= 1.0 and s["rmse_after"] <= 5.0, s
@@ -101,8 +108,12 @@ def test_paper_estimator_reproduces_the_published_method(cmu_paths):
     # With the T-pose frame the conversion adds taken out, the faithful Eq. 13 lands near
     # the published FSR 94.81% and MAE 8.91°; with it left in, the T-pose jump is taken
     # for an error and its offset is carried through the clip.
-    trimmed = experiment.run(experiment.load(cmu_paths, drop_first=1), estimators=("paper",), protocols=("plain",))["plain"]["paper"]
+    trimmed = experiment.run(experiment.load(cmu_paths, drop_first=1), estimators=("paper",), protocols=("plain",))[
+        "plain"
+    ]["paper"]
     s = trimmed.overall.summary()
     assert 90.0 <= s["fsr"] <= 99.0 and s["mae_after"] <= 10.0, s
-    full = experiment.run(experiment.load(cmu_paths[:20]), estimators=("paper",), protocols=("plain",))["plain"]["paper"]
+    full = experiment.run(experiment.load(cmu_paths[:20]), estimators=("paper",), protocols=("plain",))["plain"][
+        "paper"
+    ]
     assert full.clean.summary()["max"] > 10.0

@@ -84,7 +84,12 @@ def test_swing_twist_decomposition(q, axis):
 def test_swing_twist_at_the_singular_configuration_is_finite_and_exact():
     axis = np.array([0.0, 1.0, 0.0])
     # Turning the axis by exactly 180° (about X), with and without an extra twist about Y.
-    q = np.stack((Q.from_axis_angle([1, 0, 0], np.pi), Q.multiply(Q.from_axis_angle([1, 0, 0], np.pi), Q.from_axis_angle(axis, 0.7))))
+    q = np.stack(
+        (
+            Q.from_axis_angle([1, 0, 0], np.pi),
+            Q.multiply(Q.from_axis_angle([1, 0, 0], np.pi), Q.from_axis_angle(axis, 0.7)),
+        )
+    )
     swing, twist = Q.swing_twist(q, axis)
     assert np.all(np.isfinite(swing)) and np.all(np.isfinite(twist))
     assert same_rotation(Q.multiply(swing, twist), q, 1e-6)

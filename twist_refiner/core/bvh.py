@@ -66,7 +66,11 @@ class BVH:
     def rotation_columns(self, index: int) -> list[int]:
         """Motion columns of the joint's X, Y and Z rotation channels."""
         joint = self.joints[index]
-        cols = {c[0].upper(): joint.channel_start + k for k, c in enumerate(joint.channels) if c.lower().endswith("rotation")}
+        cols = {
+            c[0].upper(): joint.channel_start + k
+            for k, c in enumerate(joint.channels)
+            if c.lower().endswith("rotation")
+        }
         if len(cols) != 3:
             raise BVHError(f"joint {joint.name!r} does not have three rotation channels")
         return [cols["X"], cols["Y"], cols["Z"]]

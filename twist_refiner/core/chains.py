@@ -117,7 +117,7 @@ def parse_name(name: str) -> BoneName:
     match = _PREFIX_RE.match(rest)
     if match:
         rigify = (match.group("rigify") or "").upper()
-        rest = rest[match.end():]
+        rest = rest[match.end() :]
     tokens = _TOKEN_RE.findall(rest)
     sides = {_SIDE_WORDS[t.lower()] for t in tokens if t.lower() in _SIDE_WORDS}
     words = [t.lower() for t in tokens if t.lower() not in _SIDE_WORDS and not t.isdigit()]

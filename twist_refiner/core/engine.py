@@ -427,7 +427,7 @@ def _kinematic_offset(jumps, samples: int, max_len: int):
         r = _weak_partner(k, steps, sizes, weak, spans, taken, tolerance, max_len)
         if r is not None:
             taken[r] = paired[k] = True
-            idx = np.array(sorted((k, steps.size + r), key=lambda i: (steps[i] if i < steps.size else weak[0][r])))
+            idx = np.array(sorted((k, steps.size + r), key=lambda i: steps[i] if i < steps.size else weak[0][r]))
             runs.append((idx, _wrap_scalar(sizes[k] + weak[1][r])))
             spans.append(tuple(sorted((steps[k], weak[0][r]))))
     all_steps = np.concatenate((steps, weak[0]))

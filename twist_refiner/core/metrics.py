@@ -39,9 +39,17 @@ class ErrorStats:
         before, after = self._cat()
         n = before.size
         if n == 0:
-            return {"frames": 0, "refined": 0, "fsr": float("nan"), "mae_before": float("nan"),
-                    "mae_after": float("nan"), "rmse_before": float("nan"), "rmse_after": float("nan"),
-                    "rer": float("nan"), "removed": float("nan")}
+            return {
+                "frames": 0,
+                "refined": 0,
+                "fsr": float("nan"),
+                "mae_before": float("nan"),
+                "mae_after": float("nan"),
+                "rmse_before": float("nan"),
+                "rmse_after": float("nan"),
+                "rer": float("nan"),
+                "removed": float("nan"),
+            }
         # A relative tolerance keeps an exact 80% drop from failing on rounding.
         refined = int(np.count_nonzero(after <= (1.0 - SUCCESS_DROP + 1e-9) * before))
         mae_b, mae_a = float(before.mean()), float(after.mean())

@@ -36,7 +36,9 @@ def pick_targets(chains: list[Chain], count: int, rng: np.random.Generator) -> l
     raise ValueError(f"cannot pick {count} non-chained targets from {len(chains)} chains")
 
 
-def draw_intervals(samples: int, rng: np.random.Generator, count: tuple[int, int], length: tuple[int, int], margin: int):
+def draw_intervals(
+    samples: int, rng: np.random.Generator, count: tuple[int, int], length: tuple[int, int], margin: int
+):
     """Non-overlapping (first, last) sample intervals, each inside [margin, samples - margin).
 
     Consecutive intervals keep at least one clean sample between them, so each has its
@@ -101,7 +103,9 @@ def error_masks(errors: list[InjectedError], samples: int) -> dict[str, np.ndarr
     return masks
 
 
-def smooth_noise(samples: int, fps: float, rng: np.random.Generator, amplitude: float, max_hz: float = 1.5) -> np.ndarray:
+def smooth_noise(
+    samples: int, fps: float, rng: np.random.Generator, amplitude: float, max_hz: float = 1.5
+) -> np.ndarray:
     """A smooth random signal (radians): a few sinusoids below `max_hz`, peak about `amplitude`."""
     t = np.arange(samples) / fps
     signal = np.zeros(samples)
