@@ -20,7 +20,8 @@ PY45    := $(VENVS)/bpy45/bin/python
 PY50    := $(VENVS)/bpy501/bin/python
 BPY_PYS := $(PY42) $(PY45) $(PY50)
 
-STAMP := .installed
+# The stamp's name changes with what a venv holds, so a change of packages reinstalls it.
+STAMP := .installed-1
 CORE_STAMP := $(VENVS)/core/$(STAMP)
 STAMP42 := $(VENVS)/bpy42/$(STAMP)
 STAMP45 := $(VENVS)/bpy45/$(STAMP)
@@ -37,13 +38,13 @@ venv = test -x $(1)/bin/python || $(PYTHON) -m venv $(1); \
 $(VENVS):
 	mkdir -p $(CACHE)/venvs && ln -sfn $(CACHE)/venvs $(VENVS)
 
-$(CORE_STAMP): Makefile | $(VENVS)
-	$(call venv,$(VENVS)/core,numpy)
-$(STAMP42): Makefile | $(VENVS)
+$(CORE_STAMP): | $(VENVS)
+	$(call venv,$(VENVS)/core,numpy ruff==0.17.5)
+$(STAMP42): | $(VENVS)
 	$(call venv,$(VENVS)/bpy42,"bpy==4.2.*")
-$(STAMP45): Makefile | $(VENVS)
+$(STAMP45): | $(VENVS)
 	$(call venv,$(VENVS)/bpy45,"bpy==4.5.*")
-$(STAMP50): Makefile | $(VENVS)
+$(STAMP50): | $(VENVS)
 	$(call venv,$(VENVS)/bpy501,"bpy==5.0.1")
 
 # $(call pytest,LABEL,PYTHON,TESTS): run pytest; "no tests collected" (exit 5) is a failure too.
