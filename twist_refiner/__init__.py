@@ -12,9 +12,9 @@ _registered: list = []
 
 def _blender_modules() -> tuple:
     """The Blender-side modules in registration order."""
-    from . import chain_ops, operators, panels, preferences, properties, review
+    from . import chain_ops, menus, operators, panels, preferences, properties, review
 
-    return (preferences, properties, operators, review, chain_ops, panels)
+    return (preferences, properties, operators, review, chain_ops, panels, menus)
 
 
 def register() -> None:

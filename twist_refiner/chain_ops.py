@@ -74,8 +74,26 @@ class ANIM_OT_twist_chain_remove(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class ANIM_OT_twist_chains_edit(bpy.types.Operator):
+    """Keep the automatically found chains with the armature, to switch them on or off, change, add or remove them"""
+
+    bl_idname = "anim.twist_chains_edit"
+    bl_label = "Edit Chains"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return _poll_armature(cls, context)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        armature = context.active_object.data
+        rig_chains.ensure_stored(armature)
+        self.report({"INFO"}, f"{len(armature.twist_refiner_chains.chains)} chains stored for editing")
+        return {"FINISHED"}
+
+
 class ANIM_OT_twist_chains_reset(bpy.types.Operator):
-    """Replace the chain list with the chains detected from bone names and hierarchy"""
+    """Throw away the edited chain list and use the chains found from bone names and hierarchy again"""
 
     bl_idname = "anim.twist_chains_reset"
     bl_label = "Reset Chains to Automatic"
@@ -91,5 +109,5 @@ class ANIM_OT_twist_chains_reset(bpy.types.Operator):
         return {"FINISHED"}
 
 
-_classes = (ANIM_OT_twist_chain_add, ANIM_OT_twist_chain_remove, ANIM_OT_twist_chains_reset)
+_classes = (ANIM_OT_twist_chain_add, ANIM_OT_twist_chain_remove, ANIM_OT_twist_chains_edit, ANIM_OT_twist_chains_reset)
 register, unregister = bpy.utils.register_classes_factory(_classes)

@@ -15,12 +15,28 @@ import bpy
 import numpy as np
 from bpy.props import EnumProperty
 
-from . import anim_io, refine, rig, rig_chains
+from . import anim_io, menus, refine, rig, rig_chains
 
 EDITORS = (("VIEW3D", "VIEW_3D"), ("GRAPH", "GRAPH_EDITOR"), ("DOPESHEET", "DOPESHEET_EDITOR"))
 """(class name prefix, space type) of the editors whose sidebar gets the tab."""
 
 STATE_ICONS = {"PENDING": "RADIOBUT_OFF", "ACCEPTED": "CHECKMARK", "IGNORED": "CANCEL"}
+
+COLUMNS = (("Frames", 0.42), ("Bone", 0.55), ("Peak", 1.0))
+"""Results list columns: (header, share of what is left of the row after the columns before it)."""
+
+
+def column_headers(layout: bpy.types.UILayout) -> None:
+    """Headers over the results list, split as its rows are."""
+    row = layout.row(align=True)
+    row.label(text="", icon="BLANK1")
+    split = row.split(factor=COLUMNS[0][1], align=True)
+    split.label(text=COLUMNS[0][0])
+    split = split.split(factor=COLUMNS[1][1], align=True)
+    split.label(text=COLUMNS[1][0])
+    sub = split.row(align=True)
+    sub.alignment = "RIGHT"
+    sub.label(text="Peak  Review")
 
 
 def active_armature(context: bpy.types.Context) -> bpy.types.Object | None:
@@ -74,10 +90,12 @@ class TWIST_UL_chains(bpy.types.UIList):
 
 
 class TWIST_UL_intervals(bpy.types.UIList):
-    """Flagged intervals: click the bone to jump there; accept or ignore on the right."""
+    """Flagged intervals: frames first (so a narrow sidebar cuts the bone name, never the frames),
+    click them to go there; accept or ignore on the right. The active row's details are below the list."""
 
     sort_key: EnumProperty(
         name="Sort By",
+        description="Order of the list: by first frame, by size of the offset, or most certain first",
         items=(
             ("FRAME", "Frame", "Sort by first frame"),
             ("PEAK", "Peak", "Largest offset first"),
@@ -89,13 +107,14 @@ class TWIST_UL_intervals(bpy.types.UIList):
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0, flt_flag=0):
         row = layout.row(align=True)
         row.label(text="", icon="CHECKBOX_HLT" if item.applied else STATE_ICONS.get(item.state, "NONE"))
-        op = row.operator(
-            "anim.twist_interval_select", text=f"{item.bone}  {item.frame_start}-{item.frame_end}", emboss=False
-        )
+        split = row.split(factor=COLUMNS[0][1], align=True)
+        op = split.operator("anim.twist_interval_select", text=f"{item.frame_start}-{item.frame_end}", emboss=False)
         op.index = index
-        sub = row.row(align=True)
+        split = split.split(factor=COLUMNS[1][1], align=True)
+        split.label(text=item.bone)
+        sub = split.row(align=True)
         sub.alignment = "RIGHT"
-        sub.label(text=f"{item.peak:+.0f}°  {item.confidence:.2f}")
+        sub.label(text=f"{item.peak:+.0f}°")
         for state, state_icon in (("ACCEPTED", "CHECKMARK"), ("IGNORED", "CANCEL")):
             op = sub.operator("anim.twist_interval_review", text="", icon=state_icon, depress=item.state == state)
             op.index = index
@@ -126,6 +145,15 @@ class TWIST_UL_intervals(bpy.types.UIList):
         return flags, new_order.tolist()
 
 
+def interval_details(layout: bpy.types.UILayout, item) -> None:
+    """The active interval in full: chain, frames, peak, confidence."""
+    col = layout.column(align=True)
+    col.label(text=f"{item.bone} > {item.child}", icon="BONE_DATA")
+    frames = item.frame_end - item.frame_start + 1
+    col.label(text=f"Frames {item.frame_start}-{item.frame_end} ({frames} frame" + ("s)" if frames != 1 else ")"))
+    col.label(text=f"Peak offset {item.peak:+.1f}°, confidence {item.confidence:.2f}")
+
+
 class _TwistPanel:
     bl_region_type = "UI"
     bl_category = "Twist"
@@ -144,13 +172,18 @@ class TwistMainPanel(_TwistPanel):
             return
         action = anim_io.assigned_action(obj)[0]
         col = layout.column(align=True)
-        col.label(text=obj.name, icon="ARMATURE_DATA")
-        col.label(text=action.name if action else "No action", icon="ACTION" if action else "ERROR")
+        for kind, name, icon in (
+            ("Armature", obj.name, "ARMATURE_DATA"),
+            ("Action", action.name if action else "none", "ACTION" if action else "ERROR"),
+        ):
+            split = col.split(factor=0.36, align=True)
+            split.label(text=kind)
+            split.label(text=name, icon=icon)
         reason = blocking_reason(context)
         row = layout.row(align=True)
         row.enabled = reason is None
-        row.operator("anim.refine_twist", text="Detect", icon="VIEWZOOM").detect_only = True
-        row.operator("anim.refine_twist", text="Refine Twist", icon="CHECKMARK").detect_only = False
+        row.operator("anim.detect_twist", text="Detect", icon=menus.DETECT_ICON)
+        row.operator("anim.refine_twist", text="Refine Twist", icon=menus.REFINE_ICON)
         clear = layout.row()
         clear.enabled = action is not None and len(action.twist_refiner_results.intervals) > 0
         clear.operator("anim.twist_results_clear", text="Clear", icon="X")
@@ -176,7 +209,7 @@ class TwistSettingsPanel(_TwistPanel):
         layout.use_property_decorate = False
         settings = context.scene.twist_refiner
         col = layout.column()
-        col.prop(settings, "threshold", text="Threshold °/s")
+        col.prop(settings, "threshold")
         col.label(text=threshold_hint(context.scene))
         col.prop(settings, "estimator")
         col.prop(settings, "frame_range")
@@ -204,7 +237,7 @@ class TwistChainsPanel(_TwistPanel):
             for chain in found.chains:
                 col.label(text=f"{chain.parent} > {chain.child}", icon="BONE_DATA")
             row = layout.row(align=True)
-            row.operator("anim.twist_chains_reset", text="Edit Chains", icon="GREASEPENCIL")
+            row.operator("anim.twist_chains_edit", text="Edit Chains", icon="GREASEPENCIL")
             row.operator("anim.twist_chain_add", text="", icon="ADD")
             return
         row = layout.row()
@@ -251,7 +284,10 @@ class TwistResultsPanel(_TwistPanel):
             text=f"{states.count('PENDING')} pending, {states.count('ACCEPTED')} accepted, "
             f"{states.count('IGNORED')} ignored"
         )
+        column_headers(layout)
         layout.template_list("TWIST_UL_intervals", "", res, "intervals", res, "active_index", rows=6)
+        if 0 <= res.active_index < len(res.intervals):
+            interval_details(layout, res.intervals[res.active_index])
         row = layout.row(align=True)
         for state, text, icon in (
             ("ACCEPTED", "Accept All", "CHECKMARK"),

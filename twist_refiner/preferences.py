@@ -22,7 +22,7 @@ class TwistRefinerPreferences(bpy.types.AddonPreferences):
 
     bl_idname = __package__
 
-    threshold: properties.threshold_property("Default Threshold")
+    threshold: properties.threshold_property("Default Threshold (°/s)")
     estimator: properties.estimator_property("Default Estimator")
 
     def draw(self, context: bpy.types.Context) -> None:

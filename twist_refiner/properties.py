@@ -34,7 +34,7 @@ FRAME_RANGE_ITEMS = [
 ]
 
 INTERVAL_STATE_ITEMS = [
-    ("PENDING", "Pending", "Not reviewed yet"),
+    ("PENDING", "Pending", "Not reviewed yet: corrected by Refine Twist unless other intervals were reviewed"),
     ("ACCEPTED", "Accepted", "Will be corrected by Refine Twist"),
     ("IGNORED", "Ignored", "Will be left as it is"),
 ]
@@ -46,8 +46,8 @@ THRESHOLD_DESCRIPTION = (
 )
 
 
-def threshold_property(name: str = "Threshold", **options):
-    """The threshold as the scene settings, the operator and the preferences offer it."""
+def threshold_property(name: str = "Threshold (°/s)", **options):
+    """The threshold as the scene settings, the operators and the preferences offer it."""
     return FloatProperty(
         name=name,
         description=THRESHOLD_DESCRIPTION,
@@ -60,8 +60,51 @@ def threshold_property(name: str = "Threshold", **options):
 
 
 def estimator_property(name: str = "Estimator", **options):
-    """The estimator choice as the scene settings, the operator and the preferences offer it."""
-    return EnumProperty(name=name, items=ESTIMATOR_ITEMS, default="KINEMATIC", **options)
+    """The estimator choice as the scene settings, the operators and the preferences offer it."""
+    return EnumProperty(
+        name=name,
+        description="How the child's counter-twist is estimated: Kinematic (recommended) or the published method",
+        items=ESTIMATOR_ITEMS,
+        default="KINEMATIC",
+        **options,
+    )
+
+
+def frame_range_property(**options):
+    """The frames a run reads and may change, as the scene settings and the operators offer it."""
+    return EnumProperty(
+        name="Frame Range",
+        description="The frames that are searched and corrected; keys outside stay as they are",
+        items=FRAME_RANGE_ITEMS,
+        default="ACTION",
+        **options,
+    )
+
+
+def max_interval_property(**options):
+    """The longest correctable interval, as the scene settings and the operators offer it."""
+    return FloatProperty(
+        name="Longest Interval",
+        description=(
+            "A twist offset that does not return within this time is flagged but not corrected; "
+            "it is converted to frames at the scene's frame rate"
+        ),
+        default=engine.DEFAULT_MAX_INTERVAL,
+        min=0.05,
+        soft_max=30.0,
+        unit="TIME_ABSOLUTE",
+        **options,
+    )
+
+
+def markers_property(**options):
+    """Timeline markers on or off, as the scene settings and the operators offer it."""
+    return BoolProperty(
+        name="Timeline Markers",
+        description="Add a timeline marker at the start of each flagged interval (removed again by Clear)",
+        default=False,
+        **options,
+    )
 
 
 def estimator_key(enum_value: str) -> str:
@@ -74,26 +117,15 @@ class TwistRefinerSettings(bpy.types.PropertyGroup):
 
     threshold: threshold_property()
     estimator: estimator_property()
-    frame_range: EnumProperty(name="Frame Range", items=FRAME_RANGE_ITEMS, default="ACTION")
-    max_interval: FloatProperty(
-        name="Longest Interval",
-        description="A twist offset that does not return within this many seconds is flagged but not corrected",
-        default=engine.DEFAULT_MAX_INTERVAL,
-        min=0.05,
-        soft_max=30.0,
-        unit="TIME_ABSOLUTE",
-    )
-    use_markers: BoolProperty(
-        name="Timeline Markers",
-        description="Add a timeline marker at the start of each flagged interval",
-        default=False,
-    )
+    frame_range: frame_range_property()
+    max_interval: max_interval_property()
+    use_markers: markers_property()
 
 
 class TwistChain(bpy.types.PropertyGroup):
     """One chain of a rig: parent twist checked against its child."""
 
-    enabled: BoolProperty(name="Enabled", default=True)
+    enabled: BoolProperty(name="Enabled", description="Check and refine this chain; off leaves it alone", default=True)
     parent: StringProperty(name="Parent", description="Bone whose twist is corrected")
     child: StringProperty(name="Child", description="Bone that keeps its global orientation")
     grandchild: StringProperty(name="Grandchild", description="Bone after the child (used by the Paper estimator)")
@@ -102,8 +134,8 @@ class TwistChain(bpy.types.PropertyGroup):
 class TwistChainSet(bpy.types.PropertyGroup):
     """The chains stored with an armature; empty and not initialized means automatic."""
 
-    chains: CollectionProperty(type=TwistChain)
-    active_index: IntProperty(name="Active Chain", default=0)
+    chains: CollectionProperty(type=TwistChain, name="Chains", description="The chains refined, in order")
+    active_index: IntProperty(name="Active Chain", description="The chain shown for editing below the list", default=0)
     initialized: BoolProperty(
         name="Initialized",
         description="The chain list was filled (automatically or by hand) and is used as is",
@@ -116,22 +148,35 @@ class TwistInterval(bpy.types.PropertyGroup):
 
     bone: StringProperty(name="Bone", description="Parent bone of the chain")
     child: StringProperty(name="Child", description="Child bone of the chain")
-    frame_start: IntProperty(name="First Frame")
-    frame_end: IntProperty(name="Last Frame")
+    frame_start: IntProperty(name="First Frame", description="First frame with the twist offset (scene frame)")
+    frame_end: IntProperty(name="Last Frame", description="Last frame with the twist offset (scene frame)")
     peak: FloatProperty(name="Peak Offset", description="Largest twist offset in the interval, degrees")
-    confidence: FloatProperty(name="Confidence", min=0.0, max=1.0, subtype="FACTOR")
-    state: EnumProperty(name="Review", items=INTERVAL_STATE_ITEMS, default="PENDING")
+    confidence: FloatProperty(
+        name="Confidence",
+        description="How clean the counter-rotation evidence is, from 0 (doubtful) to 1 (certain)",
+        min=0.0,
+        max=1.0,
+        subtype="FACTOR",
+    )
+    state: EnumProperty(
+        name="Review",
+        description="The animator's decision on this interval",
+        items=INTERVAL_STATE_ITEMS,
+        default="PENDING",
+    )
     applied: BoolProperty(name="Corrected", description="This interval was corrected in the action")
 
 
 class TwistResults(bpy.types.PropertyGroup):
     """Results of the last run on this action."""
 
-    intervals: CollectionProperty(type=TwistInterval)
-    active_index: IntProperty(name="Active Interval", default=-1)
+    intervals: CollectionProperty(
+        type=TwistInterval, name="Intervals", description="The flagged intervals of the last run"
+    )
+    active_index: IntProperty(name="Active Interval", description="The interval selected in the list", default=-1)
     summary: StringProperty(name="Summary", description="What the last run did")
-    estimator: StringProperty(name="Estimator")
-    threshold: FloatProperty(name="Threshold")
+    estimator: StringProperty(name="Estimator", description="The estimator of the last run")
+    threshold: FloatProperty(name="Threshold (°/s)", description="The threshold of the last run, degrees per second")
     detect_only: BoolProperty(name="Detect Only", description="The last run only flagged, changing nothing")
 
 
@@ -141,9 +186,15 @@ _register_classes, _unregister_classes = bpy.utils.register_classes_factory(_cla
 
 def register() -> None:
     _register_classes()
-    bpy.types.Scene.twist_refiner = PointerProperty(type=TwistRefinerSettings)
-    bpy.types.Armature.twist_refiner_chains = PointerProperty(type=TwistChainSet)
-    bpy.types.Action.twist_refiner_results = PointerProperty(type=TwistResults)
+    bpy.types.Scene.twist_refiner = PointerProperty(
+        type=TwistRefinerSettings, name="Twist Refiner", description="Twist Refiner settings of this scene"
+    )
+    bpy.types.Armature.twist_refiner_chains = PointerProperty(
+        type=TwistChainSet, name="Twist Chains", description="The chains Twist Refiner checks on this rig"
+    )
+    bpy.types.Action.twist_refiner_results = PointerProperty(
+        type=TwistResults, name="Twist Results", description="Twist Refiner's results for this action"
+    )
 
 
 def unregister() -> None:

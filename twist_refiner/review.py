@@ -99,7 +99,9 @@ class ANIM_OT_twist_interval_review(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     index: IntProperty(name="Interval", description="Index in the stored results; -1 for all", default=-1, min=-1)
-    state: EnumProperty(name="State", items=properties.INTERVAL_STATE_ITEMS, default="ACCEPTED")
+    state: EnumProperty(
+        name="State", description="The review state to give", items=properties.INTERVAL_STATE_ITEMS, default="ACCEPTED"
+    )
 
     poll = classmethod(_poll_results)
 

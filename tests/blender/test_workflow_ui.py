@@ -1,0 +1,113 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""What the animator meets before any key changes: menu entries, tooltips, units, redo panel.
+
+Menus and the sidebar as drawn on screen are checked in a real window by tests/window; here
+the registered classes themselves are read through Blender's RNA.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from tests.blender import test_review  # noqa: E402
+from twist_refiner import menus, operators  # noqa: E402
+
+twisted = test_review.twisted
+"""CMU 09_03 with two injected twist errors (the review tests' fixture)."""
+
+BUILTIN = {"rna_type", "name"}
+"""RNA properties every struct or property group has, described by Blender itself."""
+
+
+def _addon_structs() -> list:
+    """Every RNA struct the add-on registered: operators, property groups, preferences, lists."""
+    found = []
+    for base in (bpy.types.Operator, bpy.types.PropertyGroup, bpy.types.AddonPreferences, bpy.types.UIList):
+        stack = list(base.__subclasses__())
+        while stack:
+            cls = stack.pop()
+            stack += cls.__subclasses__()
+            if cls.__module__.startswith("twist_refiner.") and getattr(cls, "is_registered", False):
+                found.append(cls)
+    return found
+
+
+def test_every_operator_and_property_has_a_description(addon) -> None:
+    structs = _addon_structs()
+    assert len(structs) >= 15, [c.__name__ for c in structs]
+    missing, checked = [], 0
+    for cls in structs:
+        rna = cls.bl_rna
+        if issubclass(cls, bpy.types.Operator):
+            module, name = cls.bl_idname.split(".")
+            rna = getattr(getattr(bpy.ops, module), name).get_rna_type()
+            if not rna.description.strip():
+                missing.append(cls.__name__)
+        declared = {name for base in cls.__mro__ for name in getattr(base, "__annotations__", {})}
+        for prop in rna.properties:
+            if prop.identifier in declared:
+                checked += 1
+                if not prop.description.strip():
+                    missing.append(f"{cls.__name__}.{prop.identifier}")
+    assert not missing, missing
+    assert checked >= 40, checked
+
+
+def test_detect_and_refine_have_their_own_names_tooltips_and_icons(addon) -> None:
+    detect = bpy.ops.anim.detect_twist.get_rna_type()
+    refine = bpy.ops.anim.refine_twist.get_rna_type()
+    assert (detect.name, refine.name) == ("Detect Twist Errors", "Refine Twist")
+    assert "without changing any key" in detect.description
+    assert "Remove twist errors" in refine.description and detect.description != refine.description
+    icons = bpy.types.UILayout.bl_rna.functions["operator"].parameters["icon"].enum_items.keys()
+    assert menus.REFINE_ICON in icons and menus.REFINE_ICON not in ("CHECKMARK", menus.DETECT_ICON)
+    edit = bpy.ops.anim.twist_chains_edit.get_rna_type()
+    reset = bpy.ops.anim.twist_chains_reset.get_rna_type()
+    assert edit.name == "Edit Chains" and "Replace" not in edit.description and edit.description != reset.description
+
+
+def test_the_entries_sit_beside_blenders_curve_clean_up_menus(addon) -> None:
+    for name in ("GRAPH_MT_channel", "DOPESHEET_MT_key", "VIEW3D_MT_object_animation"):
+        assert menus.draw_entries in getattr(bpy.types, name)._dyn_ui_initialize(), name
+
+
+def test_the_threshold_shows_its_unit_and_the_redo_panel_offers_every_sidebar_setting(addon) -> None:
+    settings = bpy.types.Scene.bl_rna.properties["twist_refiner"].fixed_type.properties
+    sidebar = {p.identifier for p in settings} - BUILTIN
+    for op in (bpy.ops.anim.detect_twist, bpy.ops.anim.refine_twist):
+        props = op.get_rna_type().properties
+        assert sidebar <= set(props.keys()), sidebar - set(props.keys())
+        assert props["threshold"].name == "Threshold (°/s)"
+        assert props["max_interval"].unit == "TIME_ABSOLUTE"
+    assert set(operators.SETTINGS) == sidebar
+
+
+def test_detect_changes_nothing_and_the_values_a_run_used_show_in_the_sidebar(twisted) -> None:
+    obj, _clean = twisted
+    scene = bpy.context.scene
+    before = test_review.key_snapshot(obj)
+    with bpy.context.temp_override(object=obj, active_object=obj, selected_objects=[obj]):
+        assert bpy.ops.anim.detect_twist(threshold=150.0, max_interval=1.5, use_markers=True) == {"FINISHED"}
+    after = test_review.key_snapshot(obj)
+    assert before.keys() == after.keys() and all((before[k] == after[k]).all() for k in before)
+    res = obj.animation_data.action.twist_refiner_results
+    assert res.detect_only and len(res.intervals) == 2 and res.threshold == 150.0
+    settings = scene.twist_refiner
+    assert (settings.threshold, settings.max_interval, settings.use_markers) == (150.0, 1.5, True)
+    assert any(m.name.startswith("Twist ") for m in scene.timeline_markers)
+    # A value not passed comes from the sidebar.
+    settings.threshold = 130.0
+    with bpy.context.temp_override(object=obj, active_object=obj, selected_objects=[obj]):
+        assert bpy.ops.anim.detect_twist() == {"FINISHED"}
+    assert res.threshold == 130.0
+
+
+def test_edit_chains_stores_the_automatic_chains(twisted) -> None:
+    obj, _clean = twisted
+    chain_set = obj.data.twist_refiner_chains
+    assert not chain_set.initialized
+    with bpy.context.temp_override(object=obj, active_object=obj):
+        assert bpy.ops.anim.twist_chains_edit() == {"FINISHED"}
+    assert chain_set.initialized and len(chain_set.chains) >= 4
