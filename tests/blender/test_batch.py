@@ -392,14 +392,14 @@ def test_blend_with_one_armature_that_cannot_be_refined(import_bvh, tmp_path):
 
 
 def test_cli_command_is_registered(addon, tmp_path):
-    from twist_refiner import batch
+    import twist_refiner
 
-    assert batch._cli_handle is not None  # `blender -c twist_refiner` reaches batch.run
-    assert batch._cli_execute(["--help"]) == 0
-    assert batch._cli_execute(["--jobs"]) == 2
+    assert twist_refiner._cli_commands  # `blender -c twist_refiner` reaches the batch's run
+    assert twist_refiner._cli_command(["--help"]) == 0
+    assert twist_refiner._cli_command(["--jobs"]) == 2
     clip = sample_file(tmp_path / "a.bvh", seconds=0.5)
     # Values the parser accepts but the run refuses also come back as a return code.
-    assert batch._cli_execute([str(clip), "--output", str(tmp_path / "o"), "--jobs", "0"]) == 2
+    assert twist_refiner._cli_command([str(clip), "--output", str(tmp_path / "o"), "--jobs", "0"]) == 2
 
 
 @pytest.mark.cmu

@@ -1,0 +1,233 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The batch's Blender-free parts: command line, file collection, atomic writes, report, pool.
+
+Runs in the numpy-only venv, which has no bpy: importing these modules there is itself the
+check that they need no Blender.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+from twist_refiner.core.chains import Chain
+from twist_refiner.pipeline import arguments, files, pool, report
+from twist_refiner.pipeline.files import Item
+
+
+def parse(*argv: str) -> arguments.Request:
+    return arguments.validate(arguments.build_parser().parse_args(list(argv)))
+
+
+def test_blender_free_modules_import_without_bpy():
+    assert "bpy" not in sys.modules
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--jobs", "0"], "--jobs must be at least 1"),
+        (["--threshold", "0"], "--threshold must be positive"),
+        (["--threshold", "nan"], "--threshold must be positive"),
+        (["--max-interval", "-1"], "--max-interval must be positive"),
+    ],
+)
+def test_bad_option_values_are_refused(tmp_path, argv, message):
+    with pytest.raises(arguments.UsageError, match=message):
+        parse("a.bvh", "--output", str(tmp_path), *argv)
+
+
+def test_output_that_is_a_file_is_refused(tmp_path):
+    (tmp_path / "f").write_text("")
+    with pytest.raises(arguments.UsageError, match="is not a folder"):
+        parse("a.bvh", "--output", str(tmp_path / "f"))
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("not json", "cannot read chains file"),
+        ("[]", "expected a non-empty list of chains"),
+        ('[{"parent": "A"}]', 'chain 1 needs "parent" and "child"'),
+        ('[{"parent": "A", "child": "B", "grandchild": 3}]', '"grandchild" must be a bone name'),
+    ],
+)
+def test_bad_chains_files_are_refused(tmp_path, content, message):
+    path = tmp_path / "chains.json"
+    path.write_text(content)
+    with pytest.raises(arguments.UsageError, match=message):
+        parse("a.bvh", "--output", str(tmp_path), "--chains", str(path))
+
+
+def test_options_travel_to_workers_unchanged(tmp_path):
+    path = tmp_path / "chains.json"
+    path.write_text(
+        json.dumps({"chains": [{"parent": "A", "child": "B"}, {"parent": "C", "child": "D", "grandchild": "E"}]})
+    )
+    options = parse("a.bvh", "-o", str(tmp_path), "--chains", str(path), "--detect-only", "--threshold", "90").options
+    assert options.chains == [Chain("A", "B", None), Chain("C", "D", "E")]
+    assert arguments.Options.from_json(json.loads(json.dumps(options.to_json()))) == options
+    assert options.settings.threshold == 90 and options.detect_only
+
+
+def test_usage_error_prints_like_argparse(capsys):
+    parser = arguments.build_parser("prog")
+    assert arguments.print_usage_error(parser, "bad thing") == arguments.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert err.startswith("usage: prog") and err.rstrip().endswith("prog: error: bad thing")
+
+
+def test_collect_orders_files_and_names_each_problem(tmp_path):
+    src, out = tmp_path / "in", tmp_path / "out"
+    (src / "sub").mkdir(parents=True)
+    for name in ("b.bvh", "a.BVH", "c.fbx", "notes.txt", ".x.twist-tmp-1-abc.bvh", "sub/d.blend"):
+        (src / name).write_text("x")
+    (tmp_path / "a.bvh").write_text("x")
+
+    flat = files.collect([str(src)], out, recursive=False)
+    assert [Path(it.input).name for it in flat] == ["a.BVH", "b.bvh", "c.fbx"]
+    assert [it.format for it in flat] == ["bvh", "bvh", "fbx"] and not any(it.problem for it in flat)
+
+    deep = files.collect([str(src)], out, recursive=True)
+    assert Path(deep[-1].output) == out / "sub" / "d.blend"
+
+    odd = files.collect(
+        [str(tmp_path / "missing.bvh"), str(src / "notes.txt"), str(src), str(src / "b.bvh"), str(tmp_path / "a.bvh")],
+        src,
+        recursive=False,
+    )
+    problems = [it.problem for it in odd]
+    assert problems[0] == "no such file"
+    assert problems[1].startswith("unsupported file type '.txt'")
+    assert all("the output would be the input itself" in p for p in problems[2:5])
+    assert odd[-1].problem is None and Path(odd[-1].output) == src / "a.bvh"  # a.BVH is another name
+
+
+def test_two_inputs_with_one_output_name_are_told_apart(tmp_path):
+    for folder in ("x", "y"):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "clip.bvh").write_text("x")
+    items = files.collect([str(tmp_path / "x"), str(tmp_path / "y")], tmp_path / "out", recursive=False)
+    assert items[0].problem is None
+    assert items[1].problem == f"{tmp_path / 'x' / 'clip.bvh'} is already written to {tmp_path / 'out' / 'clip.bvh'}"
+
+
+def test_atomic_json_keeps_the_old_file_when_writing_fails(tmp_path):
+    path = tmp_path / "r" / "report.json"
+    files.write_json_atomic(path, {"a": 1})
+    assert json.loads(path.read_text()) == {"a": 1}
+    with pytest.raises(TypeError):
+        files.write_json_atomic(path, {"a": object()})
+    assert json.loads(path.read_text()) == {"a": 1}
+    assert os.listdir(path.parent) == ["report.json"]
+    assert oct(path.stat().st_mode & 0o777) == oct(0o666 & ~files._UMASK)
+
+
+def _record() -> report.FileRecord:
+    record = report.FileRecord("in/a.bvh", "bvh", output="out/a.bvh", status="ok")
+    iv = report.IntervalRecord("LeftArm", "LeftForeArm", 10, 20, 91.23456, 0.98765, True)
+    record.armatures.append(
+        report.ArmatureRecord(
+            "a",
+            "a_action",
+            [1.0, 100.0],
+            [Chain("LeftArm", "LeftForeArm", "LeftHand")],
+            None,
+            [iv],
+            ["LeftArm"],
+            "Refined 1 interval",
+        )
+    )
+    record.armatures.append(report.ArmatureRecord("b", "b_action", [1.0, 5.0], skipped="no chains"))
+    record.intervals.append(iv)
+    record.counts = report.Counts(1, 1, 1, 1, 1, 2, 100)
+    record.seconds = report.Seconds(0.5, 0.25, 0.125, 1.0)
+    return record
+
+
+def test_file_record_json_round_trip_and_keys():
+    data = json.loads(json.dumps(_record().to_json()))
+    assert list(data) == [
+        "input",
+        "output",
+        "format",
+        "status",
+        "error",
+        "armatures",
+        "intervals",
+        "counts",
+        "seconds",
+        "warnings",
+    ]
+    assert set(data["seconds"]) == {"import", "engine", "export", "total"}
+    assert data["armatures"][1] == {
+        "object": "b",
+        "action": "b_action",
+        "frame_range": [1.0, 5.0],
+        "chains": [],
+        "skipped": "no chains",
+    }
+    assert data["armatures"][0]["chains"] == [{"parent": "LeftArm", "child": "LeftForeArm", "grandchild": "LeftHand"}]
+    assert report.FileRecord.from_json(data) == _record()
+
+
+def test_interval_record_rounds_values_from_any_interval():
+    class Stored:
+        bone, child, frame_start, frame_end, peak, confidence, corrected = "A", "B", 3, 4, -12.34567, 0.5, 1
+
+    assert report.IntervalRecord.from_interval(Stored()).to_json() == {
+        "bone": "A",
+        "child": "B",
+        "first_frame": 3,
+        "last_frame": 4,
+        "peak": -12.346,
+        "confidence": 0.5,
+        "corrected": True,
+    }
+
+
+def test_summary_and_progress_lines():
+    ok, failed = _record(), report.FileRecord.failed("in/b.bvh", "bvh", "the file is empty")
+    skipped = report.FileRecord("in/c.bvh", "bvh", status="skipped", error="out/c.bvh exists")
+    summary = report.summarize([ok, failed, skipped], wall=2.0)
+    assert (summary["files"], summary["ok"], summary["error"], summary["skipped"]) == (3, 1, 1, 1)
+    assert (summary["intervals"], summary["corrected"], summary["frames"]) == (1, 1, 100)
+    assert summary["files_per_second"] == 1.5 and summary["frames_per_second"] == 50.0
+    assert summary["seconds"] == {"import": 0.5, "engine": 0.25, "export": 0.125, "total": 1.0}
+    assert report.progress_line(1, 3, ok) == "[1/3] a.bvh: 1 interval on 1 bone (1.0 s)"
+    assert report.progress_line(2, 3, failed) == "[2/3] b.bvh: ERROR: the file is empty"
+    assert report.progress_line(3, 3, skipped) == "[3/3] c.bvh: skipped: out/c.bvh exists"
+    assert report.done_line(summary, 2.0, "r.json").startswith("Done: 1 ok, 1 failed, 1 skipped of 3 file(s)")
+
+
+def test_shares_balance_sizes_and_keep_every_file(tmp_path):
+    items = []
+    for i, size in enumerate([900, 100, 500, 400, 50, 0]):
+        path = tmp_path / f"{i}.bvh"
+        path.write_bytes(b"x" * size)
+        items.append(Item(str(path), str(tmp_path / "o" / path.name), "bvh"))
+    items.append(Item(str(tmp_path / "missing.bvh"), "o", "bvh", problem="no such file"))
+    split = pool.shares(items, 2)
+    assert sorted(i for s in split for i in s) == list(range(len(items)))
+    loads = [sum(os.path.getsize(items[i].input) for i in s if items[i].problem is None) for s in split]
+    assert max(loads) - min(loads) <= 100
+    assert pool.shares(items[:1], 3) == [[0]]
+
+
+def test_files_of_a_worker_that_dies_are_reported_failed(tmp_path):
+    """A real worker process that exits at once: every file of its share fails with the reason."""
+    items = [Item(str(tmp_path / f"{i}.bvh"), str(tmp_path / "o" / f"{i}.bvh"), "bvh") for i in range(3)]
+    for it in items:
+        Path(it.input).write_text("x")
+    options = parse("a.bvh", "--output", str(tmp_path)).options
+    seen = []
+    command = [sys.executable, "-c", "import sys; print('cannot start'); sys.exit(3)"]
+    records = pool.run_parallel(items, options, 2, command, lambda i, r: seen.append(i))
+    assert sorted(seen) == [0, 1, 2]
+    assert all(r.status == "error" for r in records)
+    assert all(r.error.startswith("the worker process ended (exit code 3)") for r in records)
+    assert all(r.error.endswith(": cannot start") for r in records)

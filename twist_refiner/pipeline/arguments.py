@@ -1,0 +1,169 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The batch's command line: the parser, the validation of every option, exit statuses.
+
+Without Blender, so the same options and messages serve every entry point, and a bad
+argument is refused before any file is read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from ..core import engine
+from ..core.chains import Chain
+from . import report
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+PROG = "twist_refiner/batch.py"
+
+
+class UsageError(Exception):
+    """A bad argument; the message says which and why (exit status 2)."""
+
+
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=prog,
+        description=(
+            "Find and remove axial twist errors in .bvh, .fbx and .blend files. Each refined file is "
+            "written under --output with the same name and format; inputs are never modified."
+        ),
+        epilog=(
+            "Exit status: 0 when every file was refined (or checked, with --detect-only), 1 when any "
+            "file failed or was skipped, 2 for bad arguments, 130 when interrupted."
+        ),
+    )
+    parser.add_argument("inputs", nargs="+", metavar="INPUT", help="files, or folders of .bvh/.fbx/.blend files")
+    parser.add_argument(
+        "--output", "-o", required=True, metavar="DIR", help="folder for the refined files (created if missing)"
+    )
+    parser.add_argument(
+        "--recursive", "-r", action="store_true", help="also take files in sub-folders, keeping their relative paths"
+    )
+    parser.add_argument(
+        "--threshold",
+        type=float,
+        default=engine.DEFAULT_THRESHOLD,
+        metavar="DEG_PER_S",
+        help=f"smallest counter-rotation speed flagged, degrees per second (default {engine.DEFAULT_THRESHOLD:g})",
+    )
+    parser.add_argument(
+        "--estimator", choices=engine.ESTIMATORS, default="kinematic", help="child-twist estimator (default kinematic)"
+    )
+    parser.add_argument(
+        "--max-interval",
+        type=float,
+        default=engine.DEFAULT_MAX_INTERVAL,
+        metavar="SECONDS",
+        help=(
+            f"an offset lasting longer than this is flagged but not corrected (default {engine.DEFAULT_MAX_INTERVAL:g})"
+        ),
+    )
+    parser.add_argument(
+        "--chains",
+        default="auto",
+        metavar="auto|FILE.json",
+        help='"auto" (default: detected from bone names, or the chains stored with the armature) or a JSON '
+        'file: [{"parent": "LeftArm", "child": "LeftForeArm", "grandchild": "LeftHand"}, ...]',
+    )
+    parser.add_argument(
+        "--detect-only", action="store_true", help="only flag intervals: write the report, no output files"
+    )
+    parser.add_argument("--jobs", "-j", type=int, default=1, metavar="N", help="parallel Blender processes (default 1)")
+    parser.add_argument("--report", metavar="PATH", help="write a JSON report of the run to PATH")
+    parser.add_argument("--overwrite", action="store_true", help="replace output files that already exist")
+    return parser
+
+
+def load_chains(path: str) -> list[Chain]:
+    """Chains from a JSON file: a list (or {"chains": list}) of {parent, child[, grandchild]}."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"cannot read chains file {path}: {exc}") from None
+    if isinstance(data, dict):
+        data = data.get("chains")
+    if not isinstance(data, list) or not data:
+        raise UsageError(f"{path}: expected a non-empty list of chains")
+    chains = []
+    for i, item in enumerate(data):
+        if (
+            not isinstance(item, dict)
+            or not isinstance(item.get("parent"), str)
+            or not isinstance(item.get("child"), str)
+        ):
+            raise UsageError(f'{path}: chain {i + 1} needs "parent" and "child" bone names')
+        grandchild = item.get("grandchild") or None
+        if grandchild is not None and not isinstance(grandchild, str):
+            raise UsageError(f'{path}: chain {i + 1}: "grandchild" must be a bone name')
+        chains.append(report.chain_from_json(item))
+    return chains
+
+
+@dataclasses.dataclass(frozen=True)
+class Options:
+    """Everything a worker needs to process files the way the parent was asked to."""
+
+    threshold: float
+    estimator: str
+    max_interval: float
+    chains: list[Chain] | None
+    chains_source: str
+    detect_only: bool
+    overwrite: bool
+
+    @property
+    def settings(self) -> engine.RefineSettings:
+        return engine.RefineSettings(self.threshold, self.estimator, self.max_interval)
+
+    def to_json(self) -> dict:
+        data = dataclasses.asdict(self)
+        data["chains"] = None if self.chains is None else [report.chain_to_json(c) for c in self.chains]
+        return data
+
+    @classmethod
+    def from_json(cls, data: dict) -> Options:
+        chains = data["chains"]
+        return cls(**{**data, "chains": None if chains is None else [report.chain_from_json(c) for c in chains]})
+
+
+@dataclasses.dataclass(frozen=True)
+class Request:
+    """A validated command line: what to read, where to write, how."""
+
+    inputs: list[str]
+    output_dir: Path
+    recursive: bool
+    jobs: int
+    report: str | None
+    options: Options
+
+
+def validate(args: argparse.Namespace) -> Request:
+    """Check every option's value; raises UsageError with the first problem."""
+    if args.jobs < 1:
+        raise UsageError("--jobs must be at least 1")
+    if not args.threshold > 0:
+        raise UsageError("--threshold must be positive")
+    if not args.max_interval > 0:
+        raise UsageError("--max-interval must be positive")
+    chains = None if args.chains == "auto" else load_chains(args.chains)
+    output_dir = Path(args.output)
+    if output_dir.exists() and not output_dir.is_dir():
+        raise UsageError(f"--output {output_dir} is not a folder")
+    options = Options(
+        args.threshold, args.estimator, args.max_interval, chains, args.chains, args.detect_only, args.overwrite
+    )
+    return Request(list(args.inputs), output_dir, args.recursive, args.jobs, args.report, options)
+
+
+def print_usage_error(parser: argparse.ArgumentParser, message: str) -> int:
+    """What `parser.error` prints, as a return code rather than SystemExit (for `blender -c`)."""
+    parser.print_usage(sys.stderr)
+    print(f"{parser.prog}: error: {message}", file=sys.stderr)
+    return EXIT_USAGE

@@ -1,0 +1,141 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""One file, start to end: load it, refine each armature with the panel's own job
+(`refine.refine_object`), write the output atomically, and fill in its report record.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+import traceback
+from pathlib import Path
+
+from .. import action_data, anim_io, refine, rig_chains
+from ..core import bvh as core_bvh
+from . import formats
+from .arguments import Options
+from .files import FileError, Item, temp_output
+from .report import ArmatureRecord, FileRecord, IntervalRecord
+
+interrupted = threading.Event()
+"""Set by Ctrl-C or SIGTERM. Blender turns an exception raised inside an operator (an
+importer, say) into a RuntimeError, so the flag is what tells an interrupt apart."""
+
+NO_CHAINS = "no recognizable joint chains (bone names unknown; pass --chains FILE.json)"
+
+
+def process(item: Item, options: Options) -> FileRecord:
+    """Process one file; returns its report record. Never raises for a bad file."""
+    t_start = time.perf_counter()
+    record = FileRecord(item.input, item.format)
+    try:
+        if item.problem:
+            raise FileError(item.problem)
+        output = Path(item.output)
+        if not options.detect_only and output.exists() and not options.overwrite:
+            record.status = "skipped"
+            record.error = f"{output} exists; use --overwrite to replace it"
+            return record
+        _refine_file(item, options, record)
+        record.status = "ok"
+    except FileError as exc:
+        _reraise_interrupt()
+        record.error = str(exc)
+    except (OSError, RuntimeError, ValueError, KeyError) as exc:
+        _reraise_interrupt()
+        record.error = f"{type(exc).__name__}: {formats.blender_message(exc)}"
+        record.traceback = traceback.format_exc(limit=6)
+    finally:
+        record.seconds.total = time.perf_counter() - t_start
+        for name in ("import_", "engine", "export", "total"):
+            setattr(record.seconds, name, round(getattr(record.seconds, name), 4))
+    return record
+
+
+def _reraise_interrupt() -> None:
+    if interrupted.is_set():
+        raise KeyboardInterrupt from None
+
+
+def _refine_file(item: Item, options: Options, record: FileRecord) -> None:
+    """Load, refine and (unless detect-only) write one file, timing each step into `record`."""
+    t0 = time.perf_counter()
+    clip = formats.load(item)
+    record.seconds.import_ = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    refined, before = _refine_armatures(clip, options, record)
+    record.seconds.engine = time.perf_counter() - t0
+    _count(record, refined, options.detect_only)
+
+    if not options.detect_only:
+        t0 = time.perf_counter()
+        output = Path(item.output)
+        output.parent.mkdir(parents=True, exist_ok=True)
+        with temp_output(output) as tmp:
+            formats.write(item, tmp, clip, refined, before)
+            if output.exists() and not options.overwrite:
+                raise FileError(f"{output} appeared during the run; not replaced without --overwrite")
+            os.replace(tmp, output)
+        record.output = str(output)
+        record.seconds.export = time.perf_counter() - t0
+
+
+def _refine_armatures(
+    clip: core_bvh.BVH | None, options: Options, record: FileRecord
+) -> tuple[list[formats.Refined], dict[str, action_data.BoneKeys]]:
+    """Refine every armature of the loaded file; one that cannot be refined is skipped in a
+    file of several, and fails a file of one."""
+    armatures = formats.armatures()
+    if not armatures:
+        raise FileError("no armature with an assigned action")
+    refined: list[formats.Refined] = []
+    before: dict[str, action_data.BoneKeys] = {}
+    for obj in armatures:
+        action, _slot = anim_io.assigned_action(obj)
+        entry = ArmatureRecord(obj.name, action.name, [float(v) for v in action.frame_range])
+        record.armatures.append(entry)
+        chains = list(options.chains if options.chains is not None else rig_chains.chains_for_object(obj))
+        if not chains:
+            entry.skipped = NO_CHAINS
+            continue
+        entry.chains = chains
+        if clip is not None and not options.detect_only:
+            before = formats.read_rotations(obj, formats.bvh_joint_bones(obj, clip))
+        try:
+            summary = refine.refine_object(
+                obj, settings=options.settings, chains=chains, frame_range="ACTION", detect_only=options.detect_only
+            )
+        except refine.RefineError as exc:
+            if len(armatures) == 1:
+                raise FileError(f'"{obj.name}": {exc}') from None
+            entry.skipped = str(exc)
+            continue
+        entry.intervals = [IntervalRecord.from_interval(iv) for c in chains for iv in summary.intervals.get(c, [])]
+        entry.bones_changed = list(summary.bones_changed)
+        entry.message = summary.message
+        record.intervals += entry.intervals
+        record.warnings += [f'"{obj.name}": {w}' for w in summary.warnings]
+        record.counts.frames = max(record.counts.frames, _frame_count(clip, action))
+        refined.append(formats.Refined(obj, summary))
+    if not refined:
+        reasons = "; ".join(f'"{e.object}": {e.skipped}' for e in record.armatures)
+        raise FileError(f"no armature could be refined ({reasons})")
+    return refined, before
+
+
+def _frame_count(clip: core_bvh.BVH | None, action) -> int:
+    if clip is not None:
+        return clip.frame_count
+    return round(action.frame_range[1] - action.frame_range[0]) + 1
+
+
+def _count(record: FileRecord, refined: list[formats.Refined], detect_only: bool) -> None:
+    counts = record.counts
+    counts.armatures = len(refined)
+    counts.chains = sum(len(e.chains) for e in record.armatures)
+    counts.intervals = len(record.intervals)
+    counts.corrected = 0 if detect_only else sum(iv.corrected for iv in record.intervals)
+    counts.bones_flagged = len({iv.bone for iv in record.intervals})
+    counts.bones_changed = sum(len(r.summary.bones_changed) for r in refined)

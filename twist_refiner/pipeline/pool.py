@@ -1,0 +1,136 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Parallel runs: shares of the files in worker processes, each one a Blender of its own.
+
+Without Blender: the parent is given the command that starts a worker, and a worker is given
+the per-file job. Workers append one JSON line per finished file to a partial report, so
+the parent can print progress as files finish and knows which files a dead worker left.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from .arguments import EXIT_OK, Options
+from .files import Item, remove_temps
+from .report import FileRecord
+
+WORKER_FLAG = "--twist-refiner-worker"
+"""`batch.py -- --twist-refiner-worker JOB.json`: how the parent starts a worker (internal)."""
+
+Emit = Callable[[int, FileRecord], None]
+"""`emit(index, record)`: called in the parent as each file finishes."""
+
+
+def shares(items: list[Item], jobs: int) -> list[list[int]]:
+    """Split item indices into `jobs` shares of similar total size (largest first)."""
+    sizes = [os.path.getsize(it.input) if it.problem is None and os.path.isfile(it.input) else 0 for it in items]
+    out: list[list[int]] = [[] for _ in range(jobs)]
+    load = [0] * jobs
+    for i in sorted(range(len(items)), key=lambda k: -sizes[k]):
+        j = load.index(min(load))
+        out[j].append(i)
+        load[j] += sizes[i] + 1
+    return [sorted(s) for s in out if s]
+
+
+@dataclass
+class _Worker:
+    proc: subprocess.Popen
+    share: list[int]  # indices into the item list
+    partial: Path  # JSON lines: {"index": i, "record": {...}} per finished file
+    log: Path
+    read: int = 0  # lines of `partial` already taken
+
+    def take_finished(self, records: list[FileRecord | None], emit: Emit) -> None:
+        """Take the records written since the last call."""
+        if not self.partial.exists():
+            return
+        with open(self.partial, encoding="utf-8") as f:
+            lines = f.read().split("\n")[:-1]  # a last line without its newline is still being written
+        for line in lines[self.read :]:
+            entry = json.loads(line)
+            index, record = entry["index"], FileRecord.from_json(entry["record"])
+            records[index] = record
+            emit(index, record)
+        self.read = len(lines)
+
+    def death_note(self) -> str:
+        """Why the files this worker did not finish failed: its exit code and last log line."""
+        lines = self.log.read_text(errors="replace").strip().splitlines()
+        return f"the worker process ended (exit code {self.proc.returncode}) before this file was done" + (
+            f": {lines[-1]}" if lines else ""
+        )
+
+
+def _start(workdir: Path, n: int, share: list[int], items: list[Item], options: Options, command: list[str]) -> _Worker:
+    """Write worker `n`'s job file and start it."""
+    job, partial, log = workdir / f"job{n}.json", workdir / f"partial{n}.jsonl", workdir / f"worker{n}.log"
+    job.write_text(
+        json.dumps(
+            {
+                "items": [items[i].__dict__ for i in share],
+                "indices": share,
+                "options": options.to_json(),
+                "partial": str(partial),
+            }
+        )
+    )
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([*command, WORKER_FLAG, str(job)], stdin=subprocess.DEVNULL, stdout=out, stderr=out)
+    return _Worker(proc, share, partial, log)
+
+
+def run_parallel(items: list[Item], options: Options, jobs: int, command: list[str], emit: Emit) -> list[FileRecord]:
+    """Process the items in `jobs` worker processes started with `command`."""
+    records: list[FileRecord | None] = [None] * len(items)
+    workdir = Path(tempfile.mkdtemp(prefix="twist_refiner_batch_"))
+    workers: list[_Worker] = []
+    try:
+        for n, share in enumerate(shares(items, jobs)):
+            workers.append(_start(workdir, n, share, items, options, command))
+        while any(w.proc.poll() is None for w in workers):
+            for w in workers:
+                w.take_finished(records, emit)
+            time.sleep(0.2)
+        for w in workers:
+            w.take_finished(records, emit)
+            for i in (i for i in w.share if records[i] is None):
+                records[i] = FileRecord.failed(items[i].input, items[i].format, w.death_note())
+                emit(i, records[i])
+        return records
+    except KeyboardInterrupt:
+        for w in workers:
+            if w.proc.poll() is None:
+                w.proc.terminate()  # the worker cleans its temp file and stops
+        for w in workers:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                w.proc.wait(timeout=15)
+        raise
+    finally:
+        for w in workers:
+            if w.proc.poll() is None:
+                w.proc.kill()
+                w.proc.wait()
+        remove_temps(items, [w.proc.pid for w in workers])
+        shutil.rmtree(workdir, ignore_errors=True)
+
+
+def run_worker(job_path: str, process: Callable[[Item, Options], FileRecord]) -> int:
+    """Process a share of the files, appending one JSON line per file to the partial report."""
+    job = json.loads(Path(job_path).read_text())
+    options = Options.from_json(job["options"])
+    with open(job["partial"], "a", encoding="utf-8") as out:
+        for index, data in zip(job["indices"], job["items"], strict=True):
+            record = process(Item(**data), options)
+            out.write(json.dumps({"index": index, "record": record.to_json()}) + "\n")
+            out.flush()
+    return EXIT_OK
