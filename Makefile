@@ -1,7 +1,8 @@
 # Twist Refiner: set-up, tests on Blender 4.2 / 4.5 / 5.0, extension build, demo, benchmarks.
 #
 #   make demo    refine the built-in example clip headlessly (sets up what it needs)
-#   make test    pure-numpy tests, then the Blender tests on bpy 4.2, 4.5 and 5.0
+#   make test    lint, pure-numpy tests, then the Blender tests on bpy 4.2, 4.5 and 5.0
+#   make lint    ruff check and ruff format --check (settings in pyproject.toml)
 #   make build   dist/twist_refiner-0.1.0.zip, built and validated by Blender's own tool
 #
 # Each venv is made once, in a cache folder outside the repository (.venvs is a link to it), so a
@@ -15,6 +16,7 @@ PIP_INSTALL = -m pip install --quiet --disable-pip-version-check
 TEST_DEPS := pytest hypothesis
 
 CORE_PY := $(VENVS)/core/bin/python
+RUFF    := $(VENVS)/core/bin/ruff
 PY42    := $(VENVS)/bpy42/bin/python
 PY45    := $(VENVS)/bpy45/bin/python
 PY50    := $(VENVS)/bpy501/bin/python
@@ -27,7 +29,7 @@ STAMP42 := $(VENVS)/bpy42/$(STAMP)
 STAMP45 := $(VENVS)/bpy45/$(STAMP)
 STAMP50 := $(VENVS)/bpy501/$(STAMP)
 
-.PHONY: setup test test-core test-4.2 test-4.5 test-5.0 build validate demo bench clean
+.PHONY: setup lint test test-core test-4.2 test-4.5 test-5.0 build validate demo bench clean
 
 setup: $(CORE_STAMP) $(STAMP42) $(STAMP45) $(STAMP50)
 
@@ -53,6 +55,10 @@ pytest = echo "=== $(1): $(3) ($(2)) ==="; \
 	if [ $$rc -eq 5 ]; then echo "*** $(1): no tests collected in $(3)"; fi; \
 	if [ $$rc -ne 0 ]; then echo "*** $(1): FAILED (pytest exit code $$rc)"; exit 1; fi
 
+lint: $(CORE_STAMP)
+	$(RUFF) check .
+	$(RUFF) format --check .
+
 test-core: $(CORE_STAMP)
 	@$(call pytest,core (numpy only),$(CORE_PY),tests/core)
 test-4.2: $(STAMP42)
@@ -64,7 +70,7 @@ test-5.0: $(STAMP50)
 
 # Every run goes ahead even when an earlier one failed (-k); the result fails if any did.
 test: setup
-	@$(MAKE) --no-print-directory -k test-core test-4.2 test-4.5 test-5.0 || \
+	@$(MAKE) --no-print-directory -k lint test-core test-4.2 test-4.5 test-5.0 || \
 		{ echo "*** make test: at least one run failed (see the *** lines above)"; exit 1; }
 
 # Built with the oldest supported Blender's tool; `validate` checks with all three.

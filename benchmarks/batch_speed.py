@@ -95,7 +95,8 @@ def main() -> int:
             f"{'clips as they are' if args.clean else 'with injected twist errors'}, {os.cpu_count()} CPUs"
         )
         print(
-            f"{'jobs':>4} {'wall s':>7} {'files/s':>8} {'frames/s':>9} {'ok':>4} {'intervals':>9}  import / engine / export share"
+            f"{'jobs':>4} {'wall s':>7} {'files/s':>8} {'frames/s':>9} {'ok':>4} {'intervals':>9}  "
+            "import / engine / export share"
         )
         for jobs in args.jobs:
             data = run(folder, jobs, work)

@@ -111,7 +111,7 @@ def save_keys(curves) -> list[np.ndarray]:
 
 
 def restore_keys(curves, saved) -> None:
-    for fc, co in zip(curves, saved):
+    for fc, co in zip(curves, saved, strict=True):
         fc.keyframe_points.foreach_set("co", co)
         fc.update()
 
@@ -123,7 +123,7 @@ def bare(curves) -> float:
         co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
         fc.keyframe_points.foreach_get("co", co)
         buffers.append(co)
-    for fc, co in zip(curves, buffers):
+    for fc, co in zip(curves, buffers, strict=True):
         fc.keyframe_points.foreach_set("co", co)
     for fc in curves:
         fc.update()
@@ -168,7 +168,8 @@ def main() -> None:
     try:
         print(f"Blender {bpy.app.version_string}, {args.frames} frames, 31 bones, {args.repeat} repetitions (median)")
         print(
-            f"{'variant':<11} {'errors':<6} {'curves':>6} {'keys':>8} {'bare s':>8} {'operator s':>10} {'ratio':>6} {'engine s':>8}  summary"
+            f"{'variant':<11} {'errors':<6} {'curves':>6} {'keys':>8} {'bare s':>8} {'operator s':>10} "
+            f"{'ratio':>6} {'engine s':>8}  summary"
         )
         for (variant, mode), load in itertools.product((("Euler ZYX", "NATIVE"), ("Quaternion", "QUATERNION")), LOADS):
             obj = build(mode, args.frames, np.random.default_rng(1), load)
@@ -187,7 +188,8 @@ def main() -> None:
             b, o, e = (statistics.median(t) for t in (bare_t, op_t, engine_t))
             keys = sum(len(c) for c in saved) // 2
             print(
-                f"{variant:<11} {load:<6} {len(curves):>6} {keys:>8} {b:>8.3f} {o:>10.3f} {o / b:>6.2f} {e:>8.3f}  {summary}"
+                f"{variant:<11} {load:<6} {len(curves):>6} {keys:>8} {b:>8.3f} {o:>10.3f} "
+                f"{o / b:>6.2f} {e:>8.3f}  {summary}"
             )
     finally:
         twist_refiner.unregister()

@@ -103,8 +103,8 @@ def main() -> int:
     print(f"  error after:     mean {after.mean():7.3f}°   max {after.max():7.3f}°")
     print(f"  other frames:    max change {elsewhere.max():.4f}° (should stay ~0)")
     print(
-        f"  time:            {record['seconds']['total']:.2f} s "
-        f"(import {record['seconds']['import']:.2f}, engine {record['seconds']['engine']:.2f}, export {record['seconds']['export']:.2f})"
+        f"  time:            {record['seconds']['total']:.2f} s (import {record['seconds']['import']:.2f}, "
+        f"engine {record['seconds']['engine']:.2f}, export {record['seconds']['export']:.2f})"
     )
     print(f"\nRefined file: {refined_path}\nReport:       {report_path}")
     return 0

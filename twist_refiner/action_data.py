@@ -200,14 +200,15 @@ class BoneKeys:
     def sample(self, frames: np.ndarray) -> np.ndarray:
         """(len(frames), 4) rotations on any frames (other bones' keys), from the curves."""
         cols = [
-            ck.at(frames)[0] if ck is not None else np.full(len(frames), s) for ck, s in zip(self.curves, self.static)
+            ck.at(frames)[0] if ck is not None else np.full(len(frames), s)
+            for ck, s in zip(self.curves, self.static, strict=True)
         ]
         return to_quaternions(self.mode, np.stack(cols, axis=-1))
 
 
 def lock_problem(pose_bone: bpy.types.PoseBone) -> str | None:
     """Why the bone's rotation may not be changed (locked channels), or None."""
-    locked = [axis for axis, flag in zip("XYZ", pose_bone.lock_rotation) if flag]
+    locked = [axis for axis, flag in zip("XYZ", pose_bone.lock_rotation, strict=True) if flag]
     if (
         pose_bone.rotation_mode in {"QUATERNION", "AXIS_ANGLE"}
         and pose_bone.lock_rotations_4d
@@ -269,7 +270,7 @@ def read_bone(
     frames = keyed[0] if same else np.unique(np.concatenate(keyed))
     cols = []
     filled = 0
-    for ck, s in zip(curves, static):
+    for ck, s in zip(curves, static, strict=True):
         if ck is None:
             cols.append(np.full(len(frames), s))
             continue

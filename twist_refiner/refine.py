@@ -195,7 +195,7 @@ def refine_object(
         progress(len(used), len(used))
 
     def frame(i: int) -> int:
-        return int(round(float(timeline[i])))
+        return round(float(timeline[i]))
 
     intervals = {
         c: [
@@ -224,7 +224,8 @@ def refine_object(
                     lost = int(np.count_nonzero(action_data.moved(current[name], rotations[name]) & unkeyed))
                 if lost:
                     warn(
-                        f'"{name}" has no keys on {lost} corrected frame(s) where other chain bones do; those were not changed'
+                        f'"{name}" has no keys on {lost} corrected frame(s) where other chain bones do; '
+                        "those were not changed"
                     )
                 if plan is not None:
                     problem = action_data.lock_problem(obj.pose.bones[name])
@@ -255,7 +256,8 @@ def refine_object(
         message = f"No twist errors found on {_count(len(used), 'chain')}, {seconds:.2f} s"
     elif detect_only:
         message = (
-            f"Found {_count(len(all_intervals), 'interval')} on {_count(len({iv.bone for iv in all_intervals}), 'bone')}, "
+            f"Found {_count(len(all_intervals), 'interval')} "
+            f"on {_count(len({iv.bone for iv in all_intervals}), 'bone')}, "
             f"largest {largest:.0f}°, {seconds:.2f} s; nothing was changed"
         )
     else:

@@ -59,7 +59,7 @@ def key_curve(obj, data_path: str, index: int, frames, values, interpolation: st
             fc = channels.find(data_path, index)
         else:
             fc = channels.new(data_path, index, group)
-    for f, v in zip(frames, values):
+    for f, v in zip(frames, values, strict=True):
         kp = fc.keyframe_points.insert(f, v)
         kp.interpolation = interpolation
     fc.update()
@@ -101,7 +101,7 @@ def test_axis_angle_matches_mathutils_and_stays_continuous() -> None:
     angle = rng.uniform(-2 * math.pi, 2 * math.pi, size=30)
     values = np.concatenate((angle[:, None], axis), axis=1)
     ours = action_data.to_quaternions("AXIS_ANGLE", values)
-    theirs = np.array([mathutils.Quaternion(a, t) for a, t in zip(axis, angle)])
+    theirs = np.array([mathutils.Quaternion(a, t) for a, t in zip(axis, angle, strict=True)])
     assert np.degrees(Q.angle_between(ours, theirs)).max() < 1e-4  # mathutils is float32
     new = action_data.from_quaternions("AXIS_ANGLE", ours, values, np.ones(30, bool))
     assert np.allclose(new, values, atol=1e-6)
@@ -230,7 +230,7 @@ def test_sparse_bezier_curve_stays_sparse_with_its_handles(clean_file) -> None:
     assert plan.changed_frames == 1 and plan.added_keys == 0
     action_data.apply_writes(channels, [plan])
 
-    for fc, (co, hl, hr, ht) in zip(curves, before):
+    for fc, (co, hl, hr, ht) in zip(curves, before, strict=True):
         assert len(fc.keyframe_points) == 4
         co2, hl2, hr2 = raw_co(fc), raw(fc, "handle_left"), raw(fc, "handle_right")
         assert np.array_equal(np.delete(co2, 2, 0), np.delete(co, 2, 0))
@@ -258,7 +258,7 @@ def test_free_handles_move_with_their_key(clean_file) -> None:
     new_q = keys.quaternions().copy()
     new_q[1] = Q.multiply(new_q[1], Q.from_axis_angle(np.array([1.0, 0.0, 0.0]), np.radians(30.0)))
     action_data.apply_writes(channels, [action_data.plan_write(keys, new_q)])
-    for fc, (co, hl, hr) in zip(curves, before):
+    for fc, (co, hl, hr) in zip(curves, before, strict=True):
         delta = raw_co(fc)[1, 1] - co[1, 1]
         assert np.allclose(raw(fc, "handle_left")[3], hl[3] + delta, atol=1e-6)
         assert np.allclose(raw(fc, "handle_right")[3], hr[3] + delta, atol=1e-6)

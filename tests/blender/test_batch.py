@@ -249,6 +249,24 @@ def test_chains_file_and_unrecognized_rig(tmp_path):
     assert result.returncode == 2 and "cannot read chains file" in result.stderr
 
 
+def test_exit_statuses_without_a_traceback(tmp_path):
+    """Every way out is a documented status and a message, never a traceback."""
+    src = sample_file(tmp_path / "walk.bvh", seconds=0.5)
+    cases = [
+        (["--help"], 0),
+        ([src, "--output", tmp_path / "ok"], 0),
+        ([tmp_path / "missing.bvh", "--output", tmp_path / "o1"], 1),
+        ([src, tmp_path / "missing.bvh", "--output", tmp_path / "o2"], 1),
+        ([src, "--output", tmp_path / "o3", "--jobs", "0"], 2),
+        ([src, "--output", tmp_path / "o4", "--estimator", "none"], 2),
+        ([tmp_path / "nothing_here", "--output", tmp_path / "o5"], 1),
+    ]
+    for args, status in cases:
+        result = run_batch(*args)
+        assert result.returncode == status, (args, result.stdout, result.stderr)
+        assert "Traceback" not in result.stdout + result.stderr, (args, result.stderr)
+
+
 def test_interrupt_leaves_no_partial_output(tmp_path):
     folder = tmp_path / "clips"
     folder.mkdir()

@@ -113,12 +113,12 @@ def test_add_and_remove_chains(clean_file) -> None:
     # The first edit stores the automatic chains, then adds one from the active bone.
     assert bpy.ops.anim.twist_chain_add() == {"FINISHED"}
     chain_set = obj.data.twist_refiner_chains
-    assert stored(obj) == CMU_CHAINS + [Chain("Spine", "Spine1", "Neck")]
+    assert stored(obj) == [*CMU_CHAINS, Chain("Spine", "Spine1", "Neck")]
     assert chain_set.active_index == len(CMU_CHAINS)
 
     chain_set.active_index = 0
     assert bpy.ops.anim.twist_chain_remove() == {"FINISHED"}
-    assert stored(obj) == CMU_CHAINS[1:] + [Chain("Spine", "Spine1", "Neck")]
+    assert stored(obj) == [*CMU_CHAINS[1:], Chain("Spine", "Spine1", "Neck")]
     while len(chain_set.chains):
         bpy.ops.anim.twist_chain_remove()
     assert rig_chains.chains_for_object(obj) == []  # stored and empty: no automatic fallback

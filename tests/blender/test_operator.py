@@ -245,7 +245,7 @@ def test_scene_frame_range_and_markers(twisted) -> None:
     assert run(obj, frame_range="SCENE") == {"FINISHED"}
     for name, q in leg_before.items():
         assert np.array_equal(bone_quats(obj, name)[1], q)
-    frames, q = bone_quats(obj, "LeftArm")
+    _frames, q = bone_quats(obj, "LeftArm")
     assert np.degrees(Q.angle_between(q, clean["LeftArm"])).max() < 1.0
     assert [(m.name, m.frame) for m in scene.timeline_markers] == [("Twist LeftArm", 30)]
     # The preview range, when on, is used instead.

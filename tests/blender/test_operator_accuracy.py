@@ -47,7 +47,7 @@ def write(obj, name, q) -> None:
         co.append(a)
     old = np.stack([a[1::2] for a in co], axis=1).astype(float)
     values = Q.make_continuous(q) if mode == "QUATERNION" else Q.to_euler(q, mode, reference=old)
-    for i, (fc, a) in enumerate(zip(fcs, co)):
+    for i, (fc, a) in enumerate(zip(fcs, co, strict=True)):
         a[1::2] = values[:, i]
         fc.keyframe_points.foreach_set("co", a)
         fc.update()

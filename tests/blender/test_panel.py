@@ -191,7 +191,7 @@ def _child(space: str) -> None:
         threshold=120.0,
         detect_only=True,
     )
-    for item, frame in zip(action.twist_refiner_results.intervals, (50, 10, 20)):
+    for item, frame in zip(action.twist_refiner_results.intervals, (50, 10, 20), strict=True):
         item.frame_start, item.frame_end = frame, frame + 5
     action.twist_refiner_results.intervals[1].state = "ACCEPTED"
 

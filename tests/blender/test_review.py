@@ -81,9 +81,8 @@ def test_detect_flags_the_errors_and_changes_nothing(twisted) -> None:
     assert res.detect_only and "nothing was changed" in res.summary
     for chain, (first, last, degrees) in INJECTED.items():
         hits = [iv for _i, iv in intervals_of(obj, chain.parent) if covers(iv, first, last)]
-        assert hits, (
-            f"{chain.parent} {first}-{last} not flagged: {[(iv.bone, iv.frame_start, iv.frame_end) for iv in res.intervals]}"
-        )
+        flagged = [(iv.bone, iv.frame_start, iv.frame_end) for iv in res.intervals]
+        assert hits, f"{chain.parent} {first}-{last} not flagged: {flagged}"
         assert abs(abs(hits[0].peak) - abs(degrees)) < 5.0
         assert not hits[0].applied and hits[0].state == "PENDING"
 
@@ -135,7 +134,7 @@ def test_refine_corrects_accepted_intervals_only(twisted) -> None:
     leg_before = {n: bone_rotations(obj, n)[1] for n in (LEG.parent, LEG.child)}
     assert bpy.ops.anim.refine_twist() == {"FINISHED"}
 
-    first, last, degrees = INJECTED[ARM]
+    first, last, _degrees = INJECTED[ARM]
     assert error_degrees(obj, clean, ARM.parent, first, last) < 1.0  # the accepted error is removed
     for name in (LEG.parent, LEG.child):  # the ignored one stays exactly as it was
         assert np.array_equal(bone_rotations(obj, name)[1], leg_before[name])

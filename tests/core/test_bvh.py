@@ -59,7 +59,7 @@ def test_only_changed_tokens_are_rewritten_with_the_files_precision():
     clip.motion[0, 0] = 0.00004  # below half a unit of 4 decimals: the token stays
     text = B.dumps(clip)
     old, new = motion_tokens(SMALL), motion_tokens(text)
-    assert [k for k, (a, b) in enumerate(zip(old, new)) if a != b] == [9 + 7]
+    assert [k for k, (a, b) in enumerate(zip(old, new, strict=True)) if a != b] == [9 + 7]
     assert new[9 + 7] == "10.1235"  # the file's precision is 4 decimals
     assert text.replace("10.1235", "5.0000", 1) == SMALL  # everything else, CRLF included, is identical
 
@@ -70,7 +70,7 @@ def test_columns_limit_what_is_rewritten():
     clip.motion[:, 3] += 1.0
     new = motion_tokens(B.dumps(clip, columns=[6]))
     old = motion_tokens(SMALL)
-    changed = sorted({k % 9 for k, (a, b) in enumerate(zip(old, new)) if a != b})
+    changed = sorted({k % 9 for k, (a, b) in enumerate(zip(old, new, strict=True)) if a != b})
     assert changed == [6]
 
 
@@ -105,7 +105,11 @@ def test_any_new_values_read_back_within_print_precision(values):
 
 REQUIRED = [
     "Hips", "Spine", "Spine1", "Neck", "Head",
-    *[f"{s}{n}" for s in ("Left", "Right") for n in ("UpLeg", "Leg", "Foot", "ToeBase", "Shoulder", "Arm", "ForeArm", "Hand")],
+    *[
+        f"{s}{n}"
+        for s in ("Left", "Right")
+        for n in ("UpLeg", "Leg", "Foot", "ToeBase", "Shoulder", "Arm", "ForeArm", "Hand")
+    ],
 ]  # fmt: skip
 
 
@@ -171,9 +175,9 @@ def test_sample_written_and_read_back():
     again = B.parse(text)
     assert [j.name for j in again.joints] == [j.name for j in clip.joints]
     assert [j.parent for j in again.joints] == [j.parent for j in clip.joints]
-    assert all(np.array_equal(a.offset, b.offset) for a, b in zip(again.joints, clip.joints))
+    assert all(np.array_equal(a.offset, b.offset) for a, b in zip(again.joints, clip.joints, strict=True))
     assert [j.channels for j in again.joints] == [j.channels for j in clip.joints]
-    assert all((a.end_site is None) == (b.end_site is None) for a, b in zip(again.joints, clip.joints))
+    assert all((a.end_site is None) == (b.end_site is None) for a, b in zip(again.joints, clip.joints, strict=True))
     assert again.frame_time == pytest.approx(clip.frame_time, rel=1e-8)
     assert np.max(np.abs(again.motion - clip.motion)) <= 0.5e-6 + 1e-12
     assert B.dumps(again) == text  # written again unchanged: the same text
@@ -196,7 +200,7 @@ def test_injected_errors_change_only_the_returned_columns():
     text = B.dumps(bad, columns)
     old, new = motion_tokens(clean.source), motion_tokens(text)
     count = clean.motion.shape[1]
-    assert {k % count for k, (a, b) in enumerate(zip(old, new)) if a != b} <= set(columns)
+    assert {k % count for k, (a, b) in enumerate(zip(old, new, strict=True)) if a != b} <= set(columns)
     masks = synthetic.error_masks(errors, clean.frame_count)
     for err in errors:
         i = clean.index(err.chain.parent)
@@ -238,7 +242,8 @@ def test_with_twist_errors_does_not_touch_the_input():
 def test_joint_names_with_spaces_and_lowercase_keywords():
     # 3ds Max Biped exports "Bip01 L Thigh"; Blender's importer names that bone Bip01_L_Thigh.
     text = (
-        "hierarchy\nroot Bip01 Pelvis\n{\n  offset 0 0 0\n  channels 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
+        "hierarchy\nroot Bip01 Pelvis\n{\n  offset 0 0 0\n"
+        "  channels 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
         "  joint Bip01 L Thigh\n  {\n    offset 1 0 0\n    channels 3 Zrotation Xrotation Yrotation\n"
         "    End Site\n    {\n      OFFSET 0 -1 0\n    }\n  }\n}\n"
         "Motion\nFrames: 2\nFrame Time: 0.033333\n0 0 0 0 0 0 10 20 30\n0 0 0 0 0 0 11 21 31\n"

@@ -157,7 +157,7 @@ def humanoid_bones(family: Family) -> list[tuple[str, str | None, np.ndarray, np
         for side in ("L", "R"):
             parent = _fmt(family.names[role], side) if role in SIDED else (family.names[role] if role else None)
             head = _head(role, side) if role else np.zeros(3)
-            bones.append((_fmt(template, side), parent, head + (0, 0.1, 0), head + (0, 0.2, 0)))
+            bones.append((_fmt(template, side), parent, head + np.array([0, 0.1, 0]), head + np.array([0, 0.2, 0])))
     return bones
 
 

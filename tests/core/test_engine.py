@@ -24,7 +24,7 @@ def limb_motion(seconds: float, fps: float, seed: int = 0, twist_speed: float = 
     a natural child twist about its own axis (peak degrees).
     """
     rng = np.random.default_rng(seed)
-    n = int(round(seconds * fps))
+    n = round(seconds * fps)
     t = np.arange(n) / fps
     swing = synthetic.smooth_noise(n, fps, rng, 60.0)
     swing_dir = np.stack((np.cos(0.3 * t), np.zeros(n), np.sin(0.3 * t)), axis=1)
@@ -65,7 +65,7 @@ unit = st.tuples(*[st.floats(-1, 1, allow_nan=False)] * 4).filter(lambda v: np.l
     st.lists(st.floats(-4, 4), min_size=5, max_size=5),
 )
 def test_add_twist_keeps_the_child_global_orientation(ps, cs, rest, offsets):
-    geom = engine.ChainGeometry(Q.normalize_vector(np.array(rest[1:]) + [0, 1e-3, 0]), Q.normalize(np.array(rest)))
+    geom = engine.ChainGeometry(Q.normalize_vector(np.add(rest[1:], [0, 1e-3, 0])), Q.normalize(np.array(rest)))
     p, c = Q.normalize(np.array(ps)), Q.normalize(np.array(cs))
     p2, c2 = engine.add_twist(p, c, geom, np.array(offsets))
     assert np.all(np.degrees(Q.angle_between(child_global(p2, c2, geom), child_global(p, c, geom))) < 1e-6)
@@ -91,15 +91,15 @@ def test_injected_errors_are_recovered(fps, seed):
     n = len(parent)
     rng = np.random.default_rng(seed)
     picks = synthetic.draw_intervals(n, rng, (3, 3), (1, max(2, int(fps / 6))), 2)
-    intervals = [(f, l, float(rng.choice([-1, 1]) * rng.uniform(20, 175))) for f, l in picks]
+    intervals = [(first, last, float(rng.choice([-1, 1]) * rng.uniform(20, 175))) for first, last in picks]
     bad_p, bad_c = inject(parent, child, intervals)
     result = refine(bad_p, bad_c, fps=fps)
     err = metrics.error_degrees(result.parent, parent)
     assert err.max() < 2.0, (intervals, result.intervals)
     assert metrics.error_degrees(result.child, child).max() < 2.0
     corrected = [iv for iv in result.intervals if iv.corrected]
-    assert [(iv.first, iv.last) for iv in corrected] == [(f, l) for f, l, _ in intervals]
-    for iv, (_, _, deg) in zip(corrected, intervals):
+    assert [(iv.first, iv.last) for iv in corrected] == [(first, last) for first, last, _ in intervals]
+    for iv, (_, _, deg) in zip(corrected, intervals, strict=True):
         assert iv.peak == pytest.approx(deg, abs=2.0)
         assert 0.0 < iv.confidence <= 1.0
 
@@ -235,7 +235,7 @@ def test_bad_input_raises_clear_errors():
     parent, child = limb_motion(1.0, 120.0)
     nan = parent.copy()
     nan[7, 2] = np.nan
-    with pytest.raises(ValueError, match="NaN or infinite values .*sample 7"):
+    with pytest.raises(ValueError, match=r"NaN or infinite values .*sample 7"):
         refine(nan, child)
     with pytest.raises(ValueError, match="no twist axis"):
         engine.refine_chain(parent, child, engine.ChainGeometry(np.zeros(3)), fps=120.0)

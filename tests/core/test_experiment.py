@@ -28,8 +28,8 @@ def test_intervals_follow_the_protocol():
     for _ in range(200):
         spans = synthetic.draw_intervals(300, rng, (2, 5), (1, 20), 2)
         assert 2 <= len(spans) <= 5
-        for (f, l), nxt in zip(spans, spans[1:] + [(10**9, 0)]):
-            assert 2 <= f <= l < 298 and 1 <= l - f + 1 <= 20 and nxt[0] > l + 1
+        for (first, last), nxt in zip(spans, [*spans[1:], (10**9, 0)], strict=True):
+            assert 2 <= first <= last < 298 and 1 <= last - first + 1 <= 20 and nxt[0] > last + 1
 
 
 def test_injection_is_seeded_and_compensates_the_child():

@@ -225,7 +225,7 @@ def dumps(bvh: BVH, columns: Iterable[int] | None = None, decimals: int | None =
         pieces = _SPACE.split(lines[line_index])
         positions = [k for k, piece in enumerate(pieces) if piece and not piece.isspace()]
         here = line_of == line_index
-        for token, value in zip((flat[here] - firsts[line_index]).tolist(), values[here].tolist()):
+        for token, value in zip((flat[here] - firsts[line_index]).tolist(), values[here].tolist(), strict=True):
             pieces[positions[token]] = f"{value:.{decimals}f}"
         lines[line_index] = "".join(pieces)
     return bvh.source[:start] + "".join(lines)
@@ -270,7 +270,8 @@ def _generate(bvh: BVH, decimals: int) -> str:
     for root in (i for i, j in enumerate(bvh.joints) if j.parent < 0):
         visit(root)
     starts = np.cumsum([0] + [len(bvh.joints[i].channels) for i in order[:-1]])
-    if order != list(range(len(bvh.joints))) or any(bvh.joints[i].channel_start != s for i, s in zip(order, starts)):
+    in_order = order == list(range(len(bvh.joints)))
+    if not in_order or any(bvh.joints[i].channel_start != s for i, s in zip(order, starts, strict=True)):
         raise BVHError("joints must be listed depth-first with their channels in that order to be written")
     for root in (i for i, j in enumerate(bvh.joints) if j.parent < 0):
         joint(root, 0)

@@ -14,7 +14,7 @@ _EPS = 1e-12
 
 def identity(shape: tuple[int, ...] = ()) -> np.ndarray:
     """Identity rotations of the given leading shape."""
-    q = np.zeros(shape + (4,))
+    q = np.zeros((*shape, 4))
     q[..., 0] = 1.0
     return q
 
@@ -92,7 +92,7 @@ def to_axis_angle(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     q = positive_w(normalize(q))
     s = np.linalg.norm(q[..., 1:], axis=-1)
     angle = 2.0 * np.arctan2(s, q[..., 0])
-    axis = np.divide(q[..., 1:], s[..., None], out=np.zeros(q.shape[:-1] + (3,)), where=s[..., None] > _EPS)
+    axis = np.divide(q[..., 1:], s[..., None], out=np.zeros((*q.shape[:-1], 3)), where=s[..., None] > _EPS)
     axis[..., 1] = np.where(s > _EPS, axis[..., 1], 1.0)
     return axis, angle
 
@@ -177,7 +177,7 @@ def swing_twist(q: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray
     a fixed axis perpendicular to `axis`, which keeps the result exact and NaN-free.
     """
     q = normalize(q)
-    axis = np.broadcast_to(normalize_vector(axis), q.shape[:-1] + (3,))
+    axis = np.broadcast_to(normalize_vector(axis), (*q.shape[:-1], 3))
     w = rotate(q, axis)
     swing = shortest_arc(axis, w)
     twist = multiply(conjugate(swing), q)
@@ -297,7 +297,7 @@ def from_euler(angles: np.ndarray, order: str) -> np.ndarray:
     ci, si = cos[i], sin[i]
     kj_cc, kj_ss = cos[k] * cos[j], p * sin[k] * sin[j]
     kj_cs, kj_sc = cos[k] * sin[j], sin[k] * cos[j]
-    q = np.empty(angles.shape[:-1] + (4,))
+    q = np.empty((*angles.shape[:-1], 4))
     q[..., 0] = kj_cc * ci + kj_ss * si
     q[..., 1 + i] = kj_cc * si - kj_ss * ci
     q[..., 1 + j] = kj_cs * ci + p * kj_sc * si
@@ -324,7 +324,7 @@ def to_euler(q: np.ndarray, order: str, reference: np.ndarray | None = None) -> 
     if np.any(gimbal):
         first = np.where(gimbal, np.arctan2(-parity * m[..., j, k], m[..., j, j]), first)
         last = np.where(gimbal, 0.0, last)
-    out = np.empty(m.shape[:-2] + (3,))
+    out = np.empty((*m.shape[:-2], 3))
     out[..., i] = first
     out[..., j] = middle
     out[..., k] = last
