@@ -16,14 +16,43 @@ import numpy as np
 from bpy.props import EnumProperty
 
 from . import anim_io, menus, refine, rig, rig_chains
+from .core import outcome
 
 EDITORS = (("VIEW3D", "VIEW_3D"), ("GRAPH", "GRAPH_EDITOR"), ("DOPESHEET", "DOPESHEET_EDITOR"))
 """(class name prefix, space type) of the editors whose sidebar gets the tab."""
 
 STATE_ICONS = {"PENDING": "RADIOBUT_OFF", "ACCEPTED": "CHECKMARK", "IGNORED": "CANCEL"}
 
+MAX_WARNINGS = 3
+"""Warnings of the last run shown above the results list (all are in the run's report)."""
+
 COLUMNS = (("Frames", 0.42), ("Bone", 0.55), ("Peak", 1.0))
 """Results list columns: (header, share of what is left of the row after the columns before it)."""
+
+
+def row_icon(item) -> str:
+    """The icon that says what a row is: corrected, flagged only, ignored, or its review state."""
+    status = item.status.lower()
+    if item.state == "IGNORED" or status == "ignored":
+        return "CANCEL"
+    if status in outcome.FLAGGED_ONLY:
+        return "ERROR"
+    if status == "blended":
+        return "MOD_OPACITY"
+    if status == "corrected":
+        return "CHECKBOX_HLT"
+    return STATE_ICONS.get(item.state, "NONE")
+
+
+def refine_plan(intervals) -> str:
+    """What Refine Twist will do with the stored intervals, for the line above the list."""
+    todo = [iv for iv in intervals if iv.state != "IGNORED" and iv.status.lower() not in outcome.FLAGGED_ONLY]
+    accepted = sum(iv.state == "ACCEPTED" for iv in todo)
+    ignored = sum(iv.state == "IGNORED" for iv in intervals)
+    flagged = sum(iv.state != "IGNORED" and iv.status.lower() in outcome.FLAGGED_ONLY for iv in intervals)
+    text = f"Refine Twist corrects {len(todo)} ({accepted} accepted, {len(todo) - accepted} pending)"
+    left = [f"{n} {what}" for n, what in ((ignored, "ignored"), (flagged, "not correctable")) if n]
+    return text + ("; " + " and ".join(left) + " stay as they are" if left else "")
 
 
 def column_headers(layout: bpy.types.UILayout) -> None:
@@ -106,7 +135,7 @@ class TWIST_UL_intervals(bpy.types.UIList):
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0, flt_flag=0):
         row = layout.row(align=True)
-        row.label(text="", icon="CHECKBOX_HLT" if item.applied else STATE_ICONS.get(item.state, "NONE"))
+        row.label(text="", icon=row_icon(item))
         split = row.split(factor=COLUMNS[0][1], align=True)
         op = split.operator("anim.twist_interval_select", text=f"{item.frame_start}-{item.frame_end}", emboss=False)
         op.index = index
@@ -115,8 +144,11 @@ class TWIST_UL_intervals(bpy.types.UIList):
         sub = split.row(align=True)
         sub.alignment = "RIGHT"
         sub.label(text=f"{item.peak:+.0f}°")
+        flagged_only = item.status.lower() in outcome.FLAGGED_ONLY
         for state, state_icon in (("ACCEPTED", "CHECKMARK"), ("IGNORED", "CANCEL")):
-            op = sub.operator("anim.twist_interval_review", text="", icon=state_icon, depress=item.state == state)
+            button = sub.row(align=True)
+            button.enabled = not (flagged_only and state == "ACCEPTED")
+            op = button.operator("anim.twist_interval_review", text="", icon=state_icon, depress=item.state == state)
             op.index = index
             op.state = "PENDING" if item.state == state else state
 
@@ -145,13 +177,21 @@ class TWIST_UL_intervals(bpy.types.UIList):
         return flags, new_order.tolist()
 
 
-def interval_details(layout: bpy.types.UILayout, item) -> None:
-    """The active interval in full: chain, frames, peak, confidence."""
-    col = layout.column(align=True)
+def interval_details(layout: bpy.types.UILayout, context: bpy.types.Context, item) -> None:
+    """The active interval in full: chain, frames, peak, confidence, what it is and why."""
+    col = layout.box().column(align=True)
+    status = item.status.lower()
+    col.label(text=outcome.STATUS_LABELS.get(status, status), icon=row_icon(item))
     col.label(text=f"{item.bone} > {item.child}", icon="BONE_DATA")
     frames = item.frame_end - item.frame_start + 1
-    col.label(text=f"Frames {item.frame_start}-{item.frame_end} ({frames} frame" + ("s)" if frames != 1 else ")"))
-    col.label(text=f"Peak offset {item.peak:+.1f}°, confidence {item.confidence:.2f}")
+    if item.frame_start == item.frame_end and status in outcome.FLAGGED_ONLY:
+        col.label(text=f"Jump at frame {item.frame_start}: {item.peak:+.1f}°")
+    else:
+        col.label(text=f"Frames {item.frame_start}-{item.frame_end} ({frames} frame" + ("s)" if frames != 1 else ")"))
+        col.label(text=f"Peak offset {item.peak:+.1f}°")
+    col.label(text=f"Confidence {item.confidence:.2f}")
+    if item.reason:
+        wrapped_label(col, context, item.reason[0].upper() + item.reason[1:])
 
 
 class _TwistPanel:
@@ -190,12 +230,11 @@ class TwistMainPanel(_TwistPanel):
         if reason is not None:
             wrapped_label(layout, context, reason, icon="ERROR")
         elif action is not None:
-            states = [iv.state for iv in action.twist_refiner_results.intervals]
-            accepted = states.count("ACCEPTED")
-            if accepted or states.count("IGNORED"):
-                wrapped_label(
-                    layout, context, f"Refine Twist corrects the {accepted} accepted interval(s) only", icon="INFO"
-                )
+            res = action.twist_refiner_results
+            if res.advice:
+                wrapped_label(layout.box(), context, res.advice, icon="ERROR")
+            if len(res.intervals) and res.detect_only:
+                wrapped_label(layout, context, refine_plan(res.intervals), icon="INFO")
 
 
 class TwistSettingsPanel(_TwistPanel):
@@ -279,6 +318,8 @@ class TwistResultsPanel(_TwistPanel):
             wrapped_label(layout, context, res.summary or "No results yet: press Detect", icon="INFO")
             return
         wrapped_label(layout, context, res.summary, icon="CHECKMARK" if not res.detect_only else "VIEWZOOM")
+        for warning in [w for w in res.warnings.splitlines() if w != res.advice][:MAX_WARNINGS]:
+            wrapped_label(layout, context, warning, icon="ERROR")
         states = [iv.state for iv in res.intervals]
         layout.label(
             text=f"{states.count('PENDING')} pending, {states.count('ACCEPTED')} accepted, "
@@ -287,7 +328,7 @@ class TwistResultsPanel(_TwistPanel):
         column_headers(layout)
         layout.template_list("TWIST_UL_intervals", "", res, "intervals", res, "active_index", rows=6)
         if 0 <= res.active_index < len(res.intervals):
-            interval_details(layout, res.intervals[res.active_index])
+            interval_details(layout, context, res.intervals[res.active_index])
         row = layout.row(align=True)
         for state, text, icon in (
             ("ACCEPTED", "Accept All", "CHECKMARK"),

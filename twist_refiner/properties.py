@@ -20,7 +20,7 @@ from bpy.props import (
     StringProperty,
 )
 
-from .core import engine
+from .core import engine, outcome
 
 ESTIMATOR_ITEMS = [
     ("KINEMATIC", "Kinematic", "Child twist from the whole child rotation, with level-shift checks (recommended)"),
@@ -38,6 +38,9 @@ INTERVAL_STATE_ITEMS = [
     ("ACCEPTED", "Accepted", "Will be corrected by Refine Twist"),
     ("IGNORED", "Ignored", "Will be left as it is"),
 ]
+
+STATUS_ITEMS = [(key.upper(), label, label) for key, label in outcome.STATUS_LABELS.items()]
+"""What became of an interval (core.outcome's statuses, upper-case as Blender's enums are)."""
 
 THRESHOLD_DESCRIPTION = (
     "Smallest counter-rotation speed between parent and child that is flagged, in degrees "
@@ -165,6 +168,13 @@ class TwistInterval(bpy.types.PropertyGroup):
         default="PENDING",
     )
     applied: BoolProperty(name="Corrected", description="This interval was corrected in the action")
+    status: EnumProperty(
+        name="Status",
+        description="What the interval is and what was done with it",
+        items=STATUS_ITEMS,
+        default="TO_CORRECT",
+    )
+    reason: StringProperty(name="Reason", description="Why the interval has its status, in words")
 
 
 class TwistResults(bpy.types.PropertyGroup):
@@ -178,6 +188,10 @@ class TwistResults(bpy.types.PropertyGroup):
     estimator: StringProperty(name="Estimator", description="The estimator of the last run")
     threshold: FloatProperty(name="Threshold (°/s)", description="The threshold of the last run, degrees per second")
     detect_only: BoolProperty(name="Detect Only", description="The last run only flagged, changing nothing")
+    warnings: StringProperty(name="Warnings", description="What the last run warned about, one warning a line")
+    advice: StringProperty(
+        name="Advice", description="What to change when flagged intervals could not be corrected (frame rate, range)"
+    )
 
 
 _classes = (TwistRefinerSettings, TwistChain, TwistChainSet, TwistInterval, TwistResults)

@@ -16,7 +16,7 @@ import bpy
 import numpy as np
 
 from . import action_data, anim_io, results, rig, rig_chains
-from .core import engine
+from .core import engine, outcome, rate_advice
 from .core.chains import Chain
 
 FRAME_RANGES = ("ACTION", "SCENE", "PREVIEW")
@@ -60,8 +60,122 @@ def _sample_ranges(timeline: np.ndarray, frame_ranges: list[tuple[int, int]]) ->
     return out
 
 
+def _complement(samples: int, ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """The sample ranges of 0..samples-1 not covered by `ranges` (inclusive pairs)."""
+    out, start = [], 0
+    for first, last in sorted(ranges):
+        if first > start:
+            out.append((start, first - 1))
+        start = max(start, last + 1)
+    if start < samples:
+        out.append((start, samples - 1))
+    return out
+
+
+def _frame_intervals(chain_results, timeline: np.ndarray, keep, detect_only: bool, bounds: outcome.Limits):
+    """Chain -> the engine's intervals in scene frames, each with its outcome."""
+
+    def frame(i: int) -> int:
+        return round(float(timeline[i]))
+
+    out = {}
+    for chain, result in chain_results.items():
+        kept = None
+        if keep is not None:
+            kept = np.zeros(len(timeline), bool)
+            for first, last in keep[chain]:
+                kept[first : last + 1] = True
+        rows = []
+        for iv in result.intervals:
+            ignored = kept is not None and not kept[iv.first : iv.last + 1].all()
+            what = outcome.classify(
+                iv.first, iv.last, iv.corrected, ignored=ignored, detect_only=detect_only, limits=bounds
+            )
+            corrected = iv.corrected and not ignored
+            rows.append(
+                results.FrameInterval(
+                    chain.parent,
+                    chain.child,
+                    frame(iv.first),
+                    frame(iv.last),
+                    iv.peak,
+                    iv.confidence,
+                    corrected,
+                    what.status,
+                    what.reason,
+                )
+            )
+        out[chain] = rows
+    return out
+
+
+def _left_alone(intervals: list[results.FrameInterval], detect_only: bool) -> str:
+    """ "; 2 left as they were: 1 not correctable (too long), 1 ignored", or "" if none was."""
+    counts: dict[str, int] = {}
+    for iv in intervals:
+        if iv.status != ("to_correct" if detect_only else "corrected"):
+            counts[iv.status] = counts.get(iv.status, 0) + 1
+    if not counts:
+        return ""
+    parts = [f"{n} {outcome.STATUS_PHRASES[status]}" for status, n in sorted(counts.items())]
+    verb = "will be left as they are" if detect_only else "left as they were"
+    return f"; {_count(sum(counts.values()), 'interval')} {verb}: " + ", ".join(parts)
+
+
 def _count(n: int, word: str) -> str:
     return f"{n} {word}" + ("" if n == 1 else "s")
+
+
+def _skip(chain: Chain, reason: str) -> str:
+    return f"Skipped chain {chain.parent} > {chain.child}: {reason}"
+
+
+def _chains_with_geometry(armature, chains: list[Chain], warn) -> tuple[list[Chain], dict]:
+    """The chains whose bones exist and give a twist axis, with their geometry; the others are
+    skipped with a warning, so one bad chain does not stop the others."""
+    geometries = {}
+    for chain in chains:
+        try:
+            geometries[chain] = rig.chain_geometry(armature, chain)
+        except rig.RigError as exc:
+            warn(_skip(chain, str(exc).removeprefix(f"Chain {chain.parent} > {chain.child}: ")))
+    return [c for c in chains if c in geometries], geometries
+
+
+def _read_chain_keys(obj, channels, chains: list[Chain], limits, warn):
+    """Each chain bone's keys, read once. Returns (keys, chains with keys on both bones,
+    chains without rotation keys); a chain with unreadable keys is skipped with a warning."""
+    keys: dict[str, action_data.BoneKeys | None] = {}
+    bad: dict[str, str] = {}
+    for name in dict.fromkeys(n for c in chains for n in (c.parent, c.child)):
+        try:
+            keys[name] = action_data.read_bone(channels, obj.pose.bones[name], limits)
+        except action_data.KeyDataError as exc:
+            bad[name] = str(exc)
+    used, unkeyed = [], []
+    for chain in chains:
+        problem = bad.get(chain.parent) or bad.get(chain.child)
+        if problem:
+            warn(_skip(chain, problem))
+        elif keys[chain.parent] is None or keys[chain.child] is None:
+            unkeyed.append(chain)
+        else:
+            used.append(chain)
+    return keys, used, unkeyed
+
+
+def _unlocked(obj, chains: list[Chain], warn) -> list[Chain]:
+    """The chains whose bones may be rotated; a chain with a locked bone is skipped with a warning."""
+    out = []
+    for chain in chains:
+        problem = action_data.lock_problem(obj.pose.bones[chain.parent]) or action_data.lock_problem(
+            obj.pose.bones[chain.child]
+        )
+        if problem:
+            warn(_skip(chain, problem))
+        else:
+            out.append(chain)
+    return out
 
 
 def object_problem(obj: bpy.types.Object | None) -> str | None:
@@ -117,27 +231,19 @@ def refine_object(
         chains = list(rig_chains.chains_for_object(obj))
     if not chains:
         raise RefineError(f'No joint chains found on "{obj.name}"; add chains in the Twist panel')
-    try:
-        geometries = rig.chain_geometries(obj.data, chains)
-    except rig.RigError as exc:
-        raise RefineError(str(exc)) from None
-
-    # Read every bone once.
-    keys: dict[str, action_data.BoneKeys | None] = {}
-    try:
-        for chain in chains:
-            for name in (chain.parent, chain.child):
-                if name not in keys:
-                    keys[name] = action_data.read_bone(channels, obj.pose.bones[name], limits)
-    except action_data.KeyDataError as exc:
-        raise RefineError(str(exc)) from None
-    used = [c for c in chains if keys[c.parent] is not None and keys[c.child] is not None]
-    skipped = [c for c in chains if c not in used]
+    chains, geometries = _chains_with_geometry(obj.data, chains, warn)
+    keys, used, unkeyed = _read_chain_keys(obj, channels, chains, limits, warn)
     if not used:
-        names = ", ".join(sorted({n for c in chains for n in (c.parent, c.child)}))
-        raise RefineError(f'Action "{action.name}" has no rotation curves on the chain bones ({names})')
-    if skipped:
-        warn("Skipped chains without rotation keys: " + ", ".join(f"{c.parent} > {c.child}" for c in skipped))
+        if chains and len(unkeyed) == len(chains):
+            names = ", ".join(sorted({n for c in chains for n in (c.parent, c.child)}))
+            raise RefineError(f'Action "{action.name}" has no rotation curves on the chain bones ({names})')
+        raise RefineError(f'None of the chains of "{obj.name}" can be refined: ' + "; ".join(warnings))
+    if unkeyed:
+        warn("Skipped chains without rotation keys: " + ", ".join(f"{c.parent} > {c.child}" for c in unkeyed))
+    if not detect_only:
+        used = _unlocked(obj, used, warn)
+        if not used:
+            raise RefineError(f'None of the chains of "{obj.name}" can be refined: ' + "; ".join(warnings))
     # The compensation holds the child across the bones between it and the parent only
     # while they keep their rest pose: a chain over a rotating twist bone is left alone.
     moving = {
@@ -177,10 +283,12 @@ def refine_object(
     # Sparse keys are further apart than a frame: the threshold is per second, so scale it.
     sample_rate = fps / float(np.median(np.diff(timeline)))
 
-    reviewed = results.reviewed_ranges(action)
+    ignored = results.ignored_ranges(action)
     keep = None
-    if reviewed is not None:
-        keep = {c: _sample_ranges(timeline, reviewed.get((c.parent, c.child), [])) for c in used}
+    if ignored:
+        keep = {
+            c: _complement(len(timeline), _sample_ranges(timeline, ignored.get((c.parent, c.child), []))) for c in used
+        }
 
     if progress is not None:
         progress(0, len(used))
@@ -194,18 +302,28 @@ def refine_object(
     if progress is not None:
         progress(len(used), len(used))
 
-    def frame(i: int) -> int:
-        return round(float(timeline[i]))
-
-    intervals = {
-        c: [
-            results.FrameInterval(
-                c.parent, c.child, frame(iv.first), frame(iv.last), iv.peak, iv.confidence, iv.corrected
-            )
-            for iv in r.intervals
-        ]
-        for c, r in chain_results.items()
-    }
+    bounds = outcome.Limits(
+        len(timeline),
+        max(1, round(settings.max_interval * sample_rate)),
+        settings.max_interval,
+        fps,
+        limits is not None,
+    )
+    intervals = _frame_intervals(chain_results, timeline, keep, detect_only, bounds)
+    too_long = rate_advice.too_long_count(chain_results, bounds)
+    advice = ""
+    if too_long:
+        rates = rate_advice.correcting_rates(
+            rotations,
+            used,
+            geometries,
+            settings=settings,
+            fps=fps,
+            spacing=fps / sample_rate,
+            range_limited=limits is not None,
+        )
+        advice = rate_advice.advice(too_long, bounds, rates)
+        warn(advice)
 
     bones_changed: list[str] = []
     if not detect_only:
@@ -228,9 +346,6 @@ def refine_object(
                         "those were not changed"
                     )
                 if plan is not None:
-                    problem = action_data.lock_problem(obj.pose.bones[name])
-                    if problem:
-                        raise RefineError(problem)
                     writes.append(plan)
                     bones_changed.append(name)
         except action_data.KeyDataError as exc:
@@ -265,9 +380,7 @@ def refine_object(
             f"Refined {_count(len(applied), 'interval')} on {_count(len(bones_changed), 'bone')}, "
             f"largest {largest:.0f}°, {seconds:.2f} s"
         )
-        left = len(all_intervals) - len(applied)
-        if left:
-            message += f"; {_count(left, 'flagged interval')} left as they were"
+    message += _left_alone(all_intervals, detect_only)
     results.store(
         action,
         all_intervals,
@@ -276,5 +389,7 @@ def refine_object(
         threshold=settings.threshold,
         detect_only=detect_only,
         scene=scene,
+        warnings=warnings,
+        advice=advice,
     )
     return RefineSummary(intervals, bones_changed, largest, seconds, message, detect_only, warnings)

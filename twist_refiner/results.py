@@ -7,12 +7,11 @@ the file is saved and reopened, without recomputing anything in `draw()`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import bpy
 
 MARKER_PREFIX = "Twist "
-REVIEWED = {"ACCEPTED", "IGNORED"}
 
 
 @dataclass(frozen=True)
@@ -26,6 +25,9 @@ class FrameInterval:
     peak: float
     confidence: float
     corrected: bool
+    status: str = ""
+    """A key of core.outcome.STATUS_LABELS ("" for "corrected" or "to_correct" by `corrected`)."""
+    reason: str = ""
 
 
 def _overlaps(a_start: int, a_end: int, b_start: int, b_end: int) -> bool:
@@ -41,22 +43,34 @@ def store(
     threshold: float,
     detect_only: bool,
     scene: bpy.types.Scene | None = None,
+    warnings: list[str] = (),
+    advice: str = "",
 ) -> None:
-    """Replace the stored results, keeping the review state of intervals seen before.
+    """Replace the stored results, keeping the review state of intervals seen before and the
+    record of intervals an earlier run corrected.
 
     A new interval inherits the state of a previous one on the same chain whose frames
-    overlap it, so re-detecting does not throw away the animator's review. With `scene`,
-    the markers of the previous results are removed from it (they would be stale).
+    overlap it, so re-detecting does not throw away the animator's review. A corrected
+    interval of an earlier run that no new interval overlaps (a second run no longer sees an
+    error that was removed) stays in the list as corrected. With `scene`, the markers of the
+    previous results are removed from it (they would be stale).
     """
     res = action.twist_refiner_results
     if scene is not None:
         remove_markers(scene, marker_keys(action))
-    reviewed: dict[tuple[str, str], list[tuple[int, int, str]]] = {}
-    for iv in res.intervals:
-        if iv.state != "PENDING":
-            reviewed.setdefault((iv.bone, iv.child), []).append((iv.frame_start, iv.frame_end, iv.state))
+    previous = [_frozen(iv) for iv in res.intervals]
+    fresh = [(fi, _inherited_state(fi, previous)) for fi in intervals]
+    fresh += [
+        (replace(old, reason="corrected by an earlier run"), state)
+        for old, state in previous
+        if old.status in CORRECTED
+        and not any(
+            fi.bone == old.bone and _overlaps(old.frame_start, old.frame_end, fi.frame_start, fi.frame_end)
+            for fi in intervals
+        )
+    ]
     res.intervals.clear()
-    for fi in sorted(intervals, key=lambda i: (i.frame_start, i.bone)):
+    for fi, state in sorted(fresh, key=lambda pair: (pair[0].frame_start, pair[0].bone)):
         item = res.intervals.add()
         item.bone = fi.bone
         item.child = fi.child
@@ -64,34 +78,60 @@ def store(
         item.frame_end = fi.frame_end
         item.peak = fi.peak
         item.confidence = fi.confidence
-        item.applied = fi.corrected and not detect_only
-        item.state = next(
-            (
-                state
-                for start, end, state in reviewed.get((fi.bone, fi.child), ())
-                if _overlaps(start, end, fi.frame_start, fi.frame_end)
-            ),
-            "PENDING",
-        )
+        item.applied = (fi.corrected and not detect_only) or fi.status == "corrected"
+        item.status = (fi.status or ("to_correct" if detect_only or not fi.corrected else "corrected")).upper()
+        item.reason = fi.reason
+        item.state = state
     res.active_index = 0 if len(res.intervals) else -1
     res.summary = summary
     res.estimator = estimator
     res.threshold = threshold
     res.detect_only = detect_only
+    res.warnings = "\n".join(warnings)
+    res.advice = advice
 
 
-def reviewed_ranges(action: bpy.types.Action) -> dict[tuple[str, str], list[tuple[int, int]]] | None:
-    """(parent, child) -> accepted frame ranges, or None when nothing was reviewed.
+CORRECTED = ("corrected", "blended")
+"""Statuses of intervals whose correction is in the keys."""
 
-    None means "correct everything"; once any interval is accepted or ignored, only the
-    accepted ones are corrected (chains without accepted intervals get an empty list).
+
+def _frozen(item) -> tuple[FrameInterval, str]:
+    """A stored interval as (FrameInterval, review state), safe to keep while the list is rebuilt."""
+    interval = FrameInterval(
+        item.bone,
+        item.child,
+        item.frame_start,
+        item.frame_end,
+        item.peak,
+        item.confidence,
+        item.applied,
+        item.status.lower(),
+        item.reason,
+    )
+    return interval, item.state
+
+
+def _inherited_state(fi: FrameInterval, previous: list[tuple[FrameInterval, str]]) -> str:
+    """The review state of a reviewed earlier interval of the same chain that overlaps `fi`."""
+    for old, state in previous:
+        if (
+            state != "PENDING"
+            and (old.bone, old.child) == (fi.bone, fi.child)
+            and _overlaps(old.frame_start, old.frame_end, fi.frame_start, fi.frame_end)
+        ):
+            return state
+    return "PENDING"
+
+
+def ignored_ranges(action: bpy.types.Action) -> dict[tuple[str, str], list[tuple[int, int]]]:
+    """(parent, child) -> frame ranges of the intervals the animator ignored.
+
+    Refine Twist corrects every correctable interval except these: a pending interval is
+    corrected as an accepted one is, so reviewing some rows never skips the others.
     """
-    items = action.twist_refiner_results.intervals
-    if not any(iv.state in REVIEWED for iv in items):
-        return None
     ranges: dict[tuple[str, str], list[tuple[int, int]]] = {}
-    for iv in items:
-        if iv.state == "ACCEPTED":
+    for iv in action.twist_refiner_results.intervals:
+        if iv.state == "IGNORED":
             ranges.setdefault((iv.bone, iv.child), []).append((iv.frame_start, iv.frame_end))
     return ranges
 
@@ -134,3 +174,5 @@ def clear(action: bpy.types.Action, scene: bpy.types.Scene | None = None) -> Non
     res.estimator = ""
     res.threshold = 0.0
     res.detect_only = False
+    res.warnings = ""
+    res.advice = ""

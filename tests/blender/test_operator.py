@@ -8,6 +8,8 @@ through foreach_get/foreach_set and mathutils, independently of the add-on's own
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -253,7 +255,10 @@ def test_scene_frame_range_and_markers(twisted) -> None:
     scene.frame_preview_start, scene.frame_preview_end = 61, 121
     assert run(obj, frame_range="PREVIEW") == {"FINISHED"}
     assert_recovered(obj, clean)
-    assert [(m.name, m.frame) for m in scene.timeline_markers] == [("Twist RightUpLeg", 70)]
+    # The arm's correction stays on record (and marked) though the second range did not include it.
+    assert [(m.name, m.frame) for m in scene.timeline_markers] == [("Twist LeftArm", 30), ("Twist RightUpLeg", 70)]
+    arm = next(iv for iv in anim_io.assigned_action(obj)[0].twist_refiner_results.intervals if iv.bone == "LeftArm")
+    assert arm.applied and arm.status == "CORRECTED" and arm.reason == "corrected by an earlier run"
 
 
 def test_operator_shows_its_settings_in_the_redo_panel() -> None:
@@ -297,16 +302,34 @@ def test_no_rotation_curves_on_the_chain_bones(clip) -> None:
     _expect_error(obj, "has no rotation curves on the chain bones")
 
 
-def test_missing_chain_bones(clip) -> None:
-    obj = clip()
-    rig_chains.fill(obj.data, [ARM, Chain("LeftArm", "NoSuchBone")])
-    _expect_error(obj, 'Chain LeftArm > NoSuchBone: Armature ".*" has no bone named "NoSuchBone"')
+def _skips_the_bad_chain(obj, chains: list[Chain], warning: str) -> None:
+    """With the bad chain alone the run fails and changes nothing; beside a good chain it is
+    skipped with `warning` and the good one is still refined."""
+    from twist_refiner import refine
+
+    bad = [c for c in chains if c != ARM]
+    rig_chains.fill(obj.data, bad)
+    _expect_error(obj, "None of the chains .* can be refined: " + warning)
+    rig_chains.fill(obj.data, chains)
+    summary = refine.refine_object(obj, settings=engine.RefineSettings())
+    assert any(re.fullmatch(warning, w) for w in summary.warnings), summary.warnings
+    assert summary.bones_changed == ["LeftArm", "LeftForeArm"]
 
 
-def test_chain_whose_child_is_not_below_its_parent(clip) -> None:
-    obj = clip()
-    rig_chains.fill(obj.data, [ARM, Chain("LeftArm", "RightArm")])
-    _expect_error(obj, '"RightArm" is not below "LeftArm" in the hierarchy')
+def test_missing_chain_bones(twisted) -> None:
+    obj, _clean = twisted()
+    _skips_the_bad_chain(
+        obj,
+        [ARM, Chain("LeftArm", "NoSuchBone")],
+        'Skipped chain LeftArm > NoSuchBone: Armature ".*" has no bone named "NoSuchBone"',
+    )
+
+
+def test_chain_whose_child_is_not_below_its_parent(twisted) -> None:
+    obj, _clean = twisted()
+    _skips_the_bad_chain(
+        obj, [ARM, Chain("RightUpLeg", "LeftArm")], 'Skipped chain RightUpLeg > LeftArm: .*"LeftArm" is not below.*'
+    )
 
 
 def test_chains_over_a_rotating_bone_between_are_skipped(twisted) -> None:
@@ -326,21 +349,26 @@ def test_chains_over_a_rotating_bone_between_are_skipped(twisted) -> None:
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
-def test_nan_or_infinite_keys(clip, bad: float) -> None:
-    obj = clip()
-    kp = rotation_curves(obj, "LeftArm")[1].keyframe_points
+def test_nan_or_infinite_keys(twisted, bad: float) -> None:
+    obj, _clean = twisted()
+    kp = rotation_curves(obj, "RightUpLeg")[1].keyframe_points
     co = np.empty(2 * len(kp), dtype=np.float32)
     kp.foreach_get("co", co)
     co[15] = bad  # (setting co.y = inf through RNA would clamp it to FLT_MAX)
     kp.foreach_set("co", co)
-    _expect_error(obj, r"rotation_euler\[1\] has 1 key\(s\) with NaN or infinite values")
+    _skips_the_bad_chain(
+        obj, [ARM, LEG], r"Skipped chain RightUpLeg > RightLeg: .*rotation_euler\[1\] has 1 key\(s\) with NaN.*"
+    )
 
 
 def test_locked_rotation_channels(twisted) -> None:
     obj, _clean = twisted()
-    obj.pose.bones["LeftForeArm"].lock_rotation[2] = True
-    _expect_error(obj, r'Bone "LeftForeArm" has locked rotation channels \(Z\)')
+    obj.pose.bones["RightLeg"].lock_rotation[2] = True
+    _skips_the_bad_chain(
+        obj, [ARM, LEG], r'Skipped chain RightUpLeg > RightLeg: Bone "RightLeg" has locked rotation channels \(Z\).*'
+    )
     # Detecting changes nothing, so it is allowed.
+    rig_chains.fill(obj.data, [LEG])
     assert run(obj, detect_only=True) == {"FINISHED"}
 
 

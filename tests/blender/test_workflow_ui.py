@@ -7,6 +7,8 @@ the registered classes themselves are read through Blender's RNA.
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 bpy = pytest.importorskip("bpy")
@@ -111,3 +113,102 @@ def test_edit_chains_stores_the_automatic_chains(twisted) -> None:
     with bpy.context.temp_override(object=obj, active_object=obj):
         assert bpy.ops.anim.twist_chains_edit() == {"FINISHED"}
     assert chain_set.initialized and len(chain_set.chains) >= 4
+
+
+# --- honest results: what each row is, the frame-rate trap, the record of corrections -----------
+
+
+def _run(obj, op, **props):
+    with bpy.context.temp_override(object=obj, active_object=obj, selected_objects=[obj]):
+        return op(**props)
+
+
+def _rows(obj) -> list[tuple[str, int, int, str, str]]:
+    res = obj.animation_data.action.twist_refiner_results
+    return [(iv.bone, iv.frame_start, iv.frame_end, iv.status, iv.state) for iv in res.intervals]
+
+
+@pytest.fixture
+def long_error(import_bvh, cmu_clip):
+    """CMU 02_01 (120 fps) imported with the importer's defaults (the scene stays at 24 fps), with a
+    74-frame +95° twist error on the left arm: 0.6 s of capture, but 3.1 s at 24 fps."""
+    obj = import_bvh(cmu_clip("02_01"), frames=(2, 301), update_scene_fps=False)
+    assert bpy.context.scene.render.fps == 24
+    clean = {n: test_review.bone_rotations(obj, n)[1] for n in (test_review.ARM.parent, test_review.ARM.child)}
+    test_review.inject(obj, test_review.ARM, 100, 173, 95.0)
+    return obj, clean
+
+
+def test_the_frame_rate_trap_is_explained_and_the_advice_works(long_error, capfd) -> None:
+    obj, clean = long_error
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
+    res = obj.animation_data.action.twist_refiner_results
+    arm = [iv for iv in res.intervals if iv.bone == "LeftArm"]
+    assert arm and all(iv.status == "TOO_LONG" and not iv.applied for iv in arm), _rows(obj)
+    assert "Longest Interval (2 s = 48 frames at 24 fps)" in arm[0].reason
+    # The report and the panel say why and what to change.
+    out = capfd.readouterr().out
+    assert re.search(r"At [0-9, ]*120[0-9, or]* fps (they|it) would be", res.advice), res.advice
+    assert (
+        "Update Scene FPS off" in res.advice and "set Output Properties > Frame Rate to the capture rate" in res.advice
+    )
+    assert res.advice in out and "too long to correct" in res.summary
+    assert test_review.error_degrees(obj, clean, "LeftArm", 100, 173) > 90.0  # nothing was changed there
+    # Doing what it says corrects the error.
+    bpy.context.scene.render.fps = 120
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
+    assert res.advice == ""
+    assert test_review.error_degrees(obj, clean, "LeftArm", 100, 173) < 1.0
+    assert any(iv.bone == "LeftArm" and iv.status == "CORRECTED" for iv in res.intervals), _rows(obj)
+
+
+def test_each_row_says_what_it_is_and_pending_rows_are_not_skipped(twisted) -> None:
+    obj, clean = twisted
+    arm, leg = test_review.ARM, test_review.LEG
+    assert _run(obj, bpy.ops.anim.detect_twist) == {"FINISHED"}
+    assert {status for *_rest, status, _state in _rows(obj)} == {"TO_CORRECT"}
+    res = obj.animation_data.action.twist_refiner_results
+    arm_index = next(i for i, iv in enumerate(res.intervals) if iv.bone == arm.parent)
+    # One row accepted, the other left pending: both are corrected.
+    assert _run(obj, bpy.ops.anim.twist_interval_review, index=arm_index, state="ACCEPTED") == {"FINISHED"}
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
+    for chain, (first, last, _deg) in test_review.INJECTED.items():
+        assert test_review.error_degrees(obj, clean, chain.parent, first, last) < 1.0
+    assert {(bone, status) for bone, _f, _l, status, _s in _rows(obj)} == {
+        (arm.parent, "CORRECTED"),
+        (leg.parent, "CORRECTED"),
+    }
+    # A second Refine finds nothing new, and keeps the record of what was corrected.
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
+    assert {(bone, status) for bone, _f, _l, status, _s in _rows(obj)} == {
+        (arm.parent, "CORRECTED"),
+        (leg.parent, "CORRECTED"),
+    }
+    assert all(iv.applied for iv in res.intervals)
+
+
+def test_an_ignored_row_is_left_and_said_so(twisted) -> None:
+    obj, clean = twisted
+    leg = test_review.LEG
+    assert _run(obj, bpy.ops.anim.detect_twist) == {"FINISHED"}
+    res = obj.animation_data.action.twist_refiner_results
+    leg_index = next(i for i, iv in enumerate(res.intervals) if iv.bone == leg.parent)
+    assert _run(obj, bpy.ops.anim.twist_interval_review, index=leg_index, state="IGNORED") == {"FINISHED"}
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
+    row = next(iv for iv in res.intervals if iv.bone == leg.parent)
+    assert (row.status, row.applied, row.state) == ("IGNORED", False, "IGNORED")
+    assert "1 ignored" in res.summary
+    assert test_review.error_degrees(obj, clean, leg.parent, *test_review.INJECTED[leg][:2]) > 40.0
+
+
+def test_a_range_starting_inside_an_error_says_so(twisted) -> None:
+    obj, _clean = twisted
+    scene = bpy.context.scene
+    scene.use_preview_range = True
+    scene.frame_preview_start, scene.frame_preview_end = 38, 121  # the arm error is 30-45
+    assert _run(obj, bpy.ops.anim.refine_twist, frame_range="PREVIEW") == {"FINISHED"}
+    res = obj.animation_data.action.twist_refiner_results
+    arm = [iv for iv in res.intervals if iv.bone == test_review.ARM.parent]
+    assert [iv.status for iv in arm] == ["RANGE_EDGE"], _rows(obj)
+    assert "may lie before the start" in arm[0].reason and "widen the Frame Range" in arm[0].reason
+    assert "cut by the frame range's edge" in res.summary

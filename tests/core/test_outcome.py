@@ -1,0 +1,59 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""What each flagged interval is called, and the frame-rate advice, without Blender."""
+
+from __future__ import annotations
+
+from tests.core.test_engine import GEOMETRY, inject, limb_motion
+from twist_refiner.core import engine, outcome, rate_advice
+from twist_refiner.core.chains import Chain
+
+LIMITS = outcome.Limits(samples=480, max_len=48, seconds=2.0, fps=24.0, range_limited=False)
+
+
+def test_statuses_have_labels_and_phrases() -> None:
+    assert outcome.STATUS_LABELS.keys() == outcome.STATUS_PHRASES.keys()
+    assert set(outcome.FLAGGED_ONLY) < outcome.STATUS_LABELS.keys()
+
+
+def test_a_correctable_interval_is_to_correct_then_corrected_unless_ignored() -> None:
+    kw = {"limits": LIMITS}
+    assert outcome.classify(10, 20, True, ignored=False, detect_only=True, **kw).status == "to_correct"
+    assert outcome.classify(10, 20, True, ignored=False, detect_only=False, **kw).status == "corrected"
+    assert outcome.classify(10, 20, False, ignored=True, detect_only=False, **kw).status == "ignored"
+
+
+def test_an_unreturned_jump_says_whether_it_is_too_long_or_cut_by_the_range() -> None:
+    middle = outcome.classify(200, 200, False, ignored=False, detect_only=False, limits=LIMITS)
+    assert middle.status == "too_long" and "Longest Interval (2 s = 48 frames at 24 fps)" in middle.reason
+    assert outcome.unreturned(460, LIMITS).status == "range_edge"  # lasts to the action's end
+    assert outcome.unreturned(10, LIMITS).status == "too_long"  # the whole action was read
+    ranged = outcome.Limits(480, 48, 2.0, 24.0, range_limited=True)
+    assert "widen the Frame Range to include its start" in outcome.unreturned(10, ranged).reason
+    assert "widen the Frame Range to include its end" in outcome.unreturned(460, ranged).reason
+    short = outcome.Limits(60, 48, 2.0, 24.0, range_limited=True)
+    assert "before the start or after the end" in outcome.unreturned(30, short).reason
+
+
+def test_a_120_fps_take_read_at_24_fps_gets_the_rate_that_corrects_it() -> None:
+    parent, child = limb_motion(4.0, 120.0, seed=3)
+    bad_p, bad_c = inject(parent, child, [(150, 223, 95.0)])  # 74 samples: 0.6 s at 120 fps, 3.1 s at 24
+    chain = Chain("p", "c")
+    rotations, geometries = {"p": bad_p, "c": bad_c}, {chain: GEOMETRY}
+    settings = engine.RefineSettings()
+    _, results = engine.refine_chains(rotations, [chain], geometries, fps=24.0, settings=settings)
+    limits = outcome.Limits(len(parent), 48, 2.0, 24.0, range_limited=False)
+    count = rate_advice.too_long_count(results, limits)
+    assert count >= 1
+    rates = rate_advice.correcting_rates(
+        rotations, [chain], geometries, settings=settings, fps=24.0, spacing=1.0, range_limited=False
+    )
+    assert 120.0 in rates and min(rates) > 24.0
+    text = rate_advice.advice(count, limits, rates)
+    assert "Longest Interval (2 s = 48 frames at 24 fps)" in text and "Update Scene FPS off" in text
+    # Nothing helps an offset that never returns: the advice then says to raise Longest Interval.
+    open_p, open_c = inject(parent, child, [(150, len(parent) - 1, 95.0)])
+    rates = rate_advice.correcting_rates(
+        {"p": open_p, "c": open_c}, [chain], geometries, settings=settings, fps=24.0, spacing=1.0, range_limited=False
+    )
+    assert rates == []
+    assert "raise Longest Interval" in rate_advice.advice(1, limits, rates)

@@ -1,0 +1,91 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""What became of each flagged interval, in words for the results list, the report and exports.
+
+Blender-free, so the panel, the batch report and the exports share one vocabulary.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+STATUS_LABELS = {
+    "to_correct": "To correct",
+    "corrected": "Corrected",
+    "blended": "Corrected in part",
+    "too_long": "Flagged only: too long",
+    "range_edge": "Flagged only: at the range's edge",
+    "low_confidence": "Flagged only: low confidence",
+    "ignored": "Ignored",
+}
+"""Every status an interval can have, with the label the results list shows."""
+
+STATUS_PHRASES = {
+    "to_correct": "not corrected",
+    "corrected": "corrected",
+    "blended": "corrected in part",
+    "too_long": "too long to correct",
+    "range_edge": "cut by the frame range's edge",
+    "low_confidence": "below Minimum Confidence",
+    "ignored": "ignored",
+}
+"""The same statuses as counted in a run's summary ("2 too long to correct")."""
+
+FLAGGED_ONLY = ("too_long", "range_edge", "low_confidence")
+"""Statuses of intervals Refine Twist cannot or will not correct, whatever the review says."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """An interval's status (a key of STATUS_LABELS) and why, for the user."""
+
+    status: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What bounds a correction: the samples read, the longest interval, the frame rate."""
+
+    samples: int
+    max_len: int
+    """The longest interval in samples (keys)."""
+    seconds: float
+    fps: float
+    """The scene's frame rate."""
+    range_limited: bool
+    """The run read a frame range, not the whole action: an offset may start or end outside it."""
+
+
+def unreturned(first: int, limits: Limits) -> Outcome:
+    """An offset whose jump at sample `first` found no return: too long, or cut by the range's edge."""
+    to_end = first + limits.max_len >= limits.samples - 1
+    to_start = first <= limits.max_len
+    if limits.range_limited and to_end and to_start:
+        return Outcome(
+            "range_edge",
+            "the offset's other end may lie before the start or after the end of the frame range; widen the Frame "
+            "Range to include it",
+        )
+    if to_end:
+        where = "frame range; widen the Frame Range to include its end" if limits.range_limited else "action"
+        return Outcome("range_edge", f"the offset does not return before the end of the {where}")
+    if to_start and limits.range_limited:
+        return Outcome(
+            "range_edge", "the offset may start before the frame range; widen the Frame Range to include its start"
+        )
+    return Outcome(
+        "too_long",
+        f"the offset does not return within Longest Interval ({limits.seconds:.3g} s = "
+        f"{round(limits.seconds * limits.fps)} frames at {limits.fps:.4g} fps); only its first jump is shown",
+    )
+
+
+def classify(first: int, last: int, correctable: bool, *, ignored: bool, detect_only: bool, limits: Limits) -> Outcome:
+    """The outcome of an engine interval (samples first..last) once the run is over."""
+    if ignored:
+        return Outcome("ignored", "ignored in the review: left as it is")
+    if not correctable:
+        return unreturned(first, limits) if first == last else Outcome("ignored", "left as it is")
+    if detect_only:
+        return Outcome("to_correct", "Refine Twist will correct it")
+    return Outcome("corrected", "the offset was removed; the child keeps its global orientation")
