@@ -97,6 +97,12 @@ def threshold_hint(scene: bpy.types.Scene) -> str:
     return f"= {scene.twist_refiner.threshold / fps:.2g}° per frame at {fps:.4g} fps"
 
 
+def interval_hint(scene: bpy.types.Scene) -> str:
+    """The Longest Interval in frames at the scene's rate: where a wrong scene rate shows."""
+    fps = scene.render.fps / scene.render.fps_base
+    return f"= {round(scene.twist_refiner.max_interval * fps)} frames at {fps:.4g} fps"
+
+
 def wrapped_label(layout: bpy.types.UILayout, context: bpy.types.Context, text: str, icon: str = "NONE") -> None:
     """A label broken into lines that fit the sidebar's width."""
     width = context.region.width if context.region is not None else 300
@@ -253,6 +259,7 @@ class TwistSettingsPanel(_TwistPanel):
         col.prop(settings, "estimator")
         col.prop(settings, "frame_range")
         col.prop(settings, "max_interval")
+        col.label(text=interval_hint(context.scene))
         col.prop(settings, "use_markers")
 
 

@@ -51,6 +51,8 @@ def test_threshold_hint_and_blocking_reasons(clean_file) -> None:
     assert panels.threshold_hint(scene) == "= 1° per frame at 120 fps"
     scene.render.fps = 30
     assert panels.threshold_hint(scene) == "= 4° per frame at 30 fps"
+    scene.twist_refiner.max_interval = 2.0
+    assert panels.interval_hint(scene) == "= 60 frames at 30 fps"
     assert panels.blocking_reason(bpy.context) == "Select an armature"
     arm = bpy.data.objects.new("Rig", bpy.data.armatures.new("Rig"))
     scene.collection.objects.link(arm)
