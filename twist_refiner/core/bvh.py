@@ -21,7 +21,15 @@ from .engine import ChainGeometry
 
 
 class BVHError(ValueError):
-    """The file is not a readable BVH."""
+    """The file is not a readable BVH: the reason, and where (file, line) when known."""
+
+    def __init__(self, reason: str, line: int | None = None, path=None) -> None:
+        self.reason, self.line, self.path = reason, line, path
+        super().__init__(reason)
+
+    def __str__(self) -> str:
+        where = [str(p) for p in (self.path,) if p] + ([f"line {self.line}"] if self.line else [])
+        return f"{', '.join(where)}: {self.reason}" if where else self.reason
 
 
 @dataclass
@@ -88,71 +96,201 @@ class BVH:
         self.motion[:, cols] = np.degrees(new)
 
 
-def parse(text: str) -> BVH:
-    """Parse BVH text. Raises BVHError with the reason on malformed input."""
-    motion = _MOTION.search(text)
-    head = text[: motion.start()] if motion else ""
-    tokens = []
-    for line in head.splitlines():
-        words = line.split()
-        if len(words) > 2 and words[0].lower() in ("root", "joint"):
-            words = [words[0], "_".join(words[1:])]  # "Bip01 L Thigh" -> Bip01_L_Thigh, as Blender names the bone
-        tokens += words
-    keywords = [t.lower() for t in tokens]
-    if motion is None or "hierarchy" not in keywords:
-        raise BVHError("no HIERARCHY and MOTION sections")
-    motion_text = text[motion.end() :]
-    joints: list[Joint] = []
-    stack: list[int] = []
-    pending_end = False
-    channel_count = 0
-    i = keywords.index("hierarchy") + 1
-    try:
-        while i < len(tokens):
-            tok = keywords[i]
-            if tok in ("root", "joint"):
-                joints.append(Joint(tokens[i + 1], stack[-1] if stack else -1, np.zeros(3), [], channel_count))
-                i += 2
-            elif tok == "end":
-                pending_end = True
-                i += 2
-            elif tok == "{":
-                stack.append(-2 if pending_end else len(joints) - 1)
-                i += 1
-            elif tok == "}":
-                stack.pop()
-                pending_end = False if not stack or stack[-1] != -2 else pending_end
-                i += 1
-            elif tok == "offset":
-                offset = np.array([float(t) for t in tokens[i + 1 : i + 4]])
-                if stack and stack[-1] == -2:
-                    joints[stack[-2]].end_site = offset
-                else:
-                    joints[-1].offset = offset
-                i += 4
-            elif tok == "channels":
-                n = int(tokens[i + 1])
-                joints[-1].channels = tokens[i + 2 : i + 2 + n]
-                joints[-1].channel_start = channel_count
-                channel_count += n
-                i += 2 + n
-            else:
-                raise BVHError(f"unexpected token {tokens[i]!r} in HIERARCHY")
-    except (IndexError, ValueError) as exc:
-        raise BVHError(f"malformed HIERARCHY: {exc}") from exc
-    if not joints or stack:
-        raise BVHError("HIERARCHY has no joints or unbalanced braces")
+MAX_ANGLE = 1e5
+"""Largest rotation value read, in degrees (about 278 turns). Blender keeps rotations in single
+precision, which beyond this no longer holds a hundredth of a degree; no capture comes close."""
 
-    lines = motion_text.strip().splitlines()
+MAX_DISTANCE = 1e6
+"""Largest offset or position value read, in the file's units (10 km in centimetres)."""
+
+FRAME_TIME_RANGE = (1e-4, 10.0)
+"""Seconds per frame accepted: 10,000 fps down to one frame every 10 s."""
+
+_CHANNEL_NAMES = {f"{axis}{kind}" for axis in "xyz" for kind in ("position", "rotation")}
+
+
+@dataclass
+class _Line:
+    """One non-empty line of the file: its number (from 1), where it starts, its words."""
+
+    number: int
+    start: int
+    words: list[str]
+
+    @property
+    def keyword(self) -> str:
+        return self.words[0].lower()
+
+
+def parse(text: str) -> BVH:
+    """Parse BVH text, validating every value before anything is built on it.
+
+    The layout is read line by line as Blender's importer reads it (a keyword per line, one
+    frame per line), so a file accepted here is one the importer reads the same way. Raises
+    BVHError with the line and the reason: malformed layout, a channel count that does not
+    match its names, a non-finite or absurd value, a Frame Time out of range.
+    """
+    lines = _lines(text)
+    if not lines or lines[0].keyword != "hierarchy":
+        raise BVHError("the file does not start with HIERARCHY", lines[0].number if lines else None)
+    joints, end = _parse_hierarchy(lines)
+    frame_time, motion = _parse_motion(lines[end:], joints)
+    return BVH(joints, frame_time, motion, text)
+
+
+_LINE_TEXT = re.compile(r"[^\r\n]*(?:\r\n|\r|\n)|[^\r\n]+$")
+"""A line as Blender's importer splits the file (universal newlines, nothing else)."""
+
+
+def _lines(text: str) -> list[_Line]:
+    """The non-empty lines of `text`."""
+    out = []
+    for number, match in enumerate(_LINE_TEXT.finditer(text), 1):
+        words = match.group().split()
+        if words:
+            out.append(_Line(number, match.start(), words))
+    return out
+
+
+def _number(line: _Line, word: str, low: float, high: float, what: str) -> float:
+    """float(word), which must be within [low, high] (so never NaN or infinite)."""
     try:
-        frames = int(lines[0].split(":")[1])
-        frame_time = float(lines[1].split(":")[1])
-        values = np.array(" ".join(lines[2:]).split(), dtype=float)
-    except (IndexError, ValueError) as exc:
-        raise BVHError(f"malformed MOTION header or values: {exc}") from exc
-    if frames < 0 or channel_count == 0 or values.size != frames * channel_count:
-        raise BVHError(f"MOTION holds {values.size} values, expected {frames} frames x {channel_count} channels")
-    return BVH(joints, frame_time, values.reshape(frames, channel_count), text)
+        value = float(word)
+    except ValueError:
+        raise BVHError(f"{what} {word!r} is not a number", line.number) from None
+    if not low <= value <= high:
+        raise BVHError(f"{what} {word} is not between {low:g} and {high:g}", line.number)
+    return value
+
+
+def _expect(lines: list[_Line], k: int, keyword: str, size: int | None = None) -> _Line:
+    """lines[k], which must start with `keyword` (and have `size` words)."""
+    if k >= len(lines):
+        raise BVHError(f"the file ends where {keyword.upper()} was expected", lines[-1].number)
+    line = lines[k]
+    if line.keyword != keyword or (size is not None and len(line.words) != size):
+        shape = f" with {size - 1} value(s)" if size is not None and size > 1 else ""
+        raise BVHError(f"expected {keyword.upper()}{shape}, found {' '.join(line.words)[:60]!r}", line.number)
+    return line
+
+
+def _offset(lines: list[_Line], k: int) -> np.ndarray:
+    line = _expect(lines, k, "offset", 4)
+    return np.array([_number(line, w, -MAX_DISTANCE, MAX_DISTANCE, "OFFSET value") for w in line.words[1:]])
+
+
+def _channels(lines: list[_Line], k: int) -> list[str]:
+    """The CHANNELS line: its count must match its names, each named once; 0 or 3 rotations."""
+    line = _expect(lines, k, "channels")
+    names = line.words[2:]
+    if len(line.words) < 2 or line.words[1] != str(len(names)):
+        raise BVHError(
+            f"CHANNELS says {line.words[1] if len(line.words) > 1 else 'nothing'} but names {len(names)}", line.number
+        )
+    lowered = [c.lower() for c in names]
+    if not set(lowered) <= _CHANNEL_NAMES or len(set(lowered)) != len(lowered):
+        raise BVHError(
+            f"CHANNELS must name each of X/Y/Z position/rotation at most once: {' '.join(names)}", line.number
+        )
+    if sum(c.endswith("rotation") for c in lowered) not in (0, 3):
+        raise BVHError("a joint needs all three rotation channels or none", line.number)
+    return names
+
+
+def _parse_hierarchy(lines: list[_Line]) -> tuple[list[Joint], int]:
+    """Joints from the HIERARCHY lines; returns them and the index of the MOTION line."""
+    joints: list[Joint] = []
+    stack: list[int] = []  # the joints whose block is open
+    seen: dict[str, int] = {}  # joint name -> line
+    channel_count = 0
+    k = 1
+    while k < len(lines):
+        line = lines[k]
+        word = line.keyword
+        if word in ("root", "joint"):
+            if (word == "root") != (not stack) or len(line.words) < 2:
+                raise BVHError(f"{line.words[0]} is not allowed here, or has no name", line.number)
+            name = "_".join(line.words[1:])  # "Bip01 L Thigh" -> Bip01_L_Thigh, as Blender names the bone
+            if name in seen:
+                raise BVHError(f"joint name {name!r} is used twice (line {seen[name]} and here)", line.number)
+            seen[name] = line.number
+            _expect(lines, k + 1, "{", 1)
+            offset = _offset(lines, k + 2)
+            channels = _channels(lines, k + 3)
+            joints.append(Joint(name, stack[-1] if stack else -1, offset, channels, channel_count))
+            channel_count += len(channels)
+            stack.append(len(joints) - 1)
+            k += 4
+        elif word == "end":
+            if not stack or len(line.words) < 2 or line.words[1].lower() != "site":
+                raise BVHError("End Site is not allowed here", line.number)
+            _expect(lines, k + 1, "{", 1)
+            joints[stack[-1]].end_site = _offset(lines, k + 2)
+            _expect(lines, k + 3, "}", 1)
+            k += 4
+        elif word == "}" and len(line.words) == 1 and stack:
+            stack.pop()
+            k += 1
+        elif word == "motion" and len(line.words) == 1 and not stack and joints:
+            return joints, k
+        else:
+            raise BVHError(f"unexpected {' '.join(line.words)[:60]!r} in HIERARCHY", line.number)
+    raise BVHError("the file ends inside HIERARCHY, before MOTION", lines[-1].number)
+
+
+def _parse_motion(lines: list[_Line], joints: list[Joint]) -> tuple[float, np.ndarray]:
+    """Frame Time and the (frames, channels) values, one frame per line, each value in range."""
+    frames_line = _expect(lines, 1, "frames:", 2)
+    try:
+        frames = int(frames_line.words[1])
+    except ValueError:
+        frames = -1
+    if frames < 0:
+        raise BVHError(f"Frames: {frames_line.words[1]!r} is not a frame count", frames_line.number)
+    time_line = _expect(lines, 2, "frame", 3)
+    if time_line.words[1].lower() != "time:":
+        raise BVHError("expected Frame Time: SECONDS", time_line.number)
+    frame_time = _number(time_line, time_line.words[2], *FRAME_TIME_RANGE, "Frame Time (seconds)")
+    rows = lines[3:]
+    width = sum(len(j.channels) for j in joints)
+    if len(rows) != frames:
+        where = rows[-1].number if rows else time_line.number
+        raise BVHError(f"expected {frames} frame lines (Frames: {frames}), found {len(rows)}", where)
+    if width == 0:
+        raise BVHError("no joint has channels", time_line.number)
+    for row in rows:
+        if len(row.words) != width:
+            raise BVHError(f"{len(row.words)} values on a frame line, the HIERARCHY has {width} channels", row.number)
+    try:
+        motion = np.array([row.words for row in rows], dtype=float).reshape(frames, width)
+    except ValueError:
+        bad = next(row for row in rows for w in row.words if not _is_number(w))
+        raise BVHError(f"a frame value is not a number: {' '.join(bad.words)[:60]!r}", bad.number) from None
+    _check_motion_range(motion, joints, rows)
+    return frame_time, motion
+
+
+def _is_number(word: str) -> bool:
+    try:
+        float(word)
+    except ValueError:
+        return False
+    return True
+
+
+def _check_motion_range(motion: np.ndarray, joints: list[Joint], rows: list[_Line]) -> None:
+    """Every motion value finite and within MAX_ANGLE (rotations) or MAX_DISTANCE (positions)."""
+    names = [f"{j.name} {c}" for j in joints for c in j.channels]
+    limits = np.array([MAX_ANGLE if n.lower().endswith("rotation") else MAX_DISTANCE for n in names])
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.abs(motion) <= limits)
+    if bad.any():
+        frame, column = (int(v[0]) for v in np.nonzero(bad))
+        raise BVHError(
+            f"{names[column]} is {float(motion[frame, column])!r} in frame {frame + 1}, "
+            f"not a finite value within ±{limits[column]:g}",
+            rows[frame].number,
+        )
 
 
 def read(path) -> BVH:
@@ -161,8 +299,11 @@ def read(path) -> BVH:
         with open(path, encoding="utf-8", errors="strict", newline="") as f:
             text = f.read()
     except UnicodeDecodeError as exc:
-        raise BVHError(f"not a text file: {exc}") from exc
-    return parse(text)
+        raise BVHError(f"not a UTF-8 text file: {exc.reason} at byte {exc.start}", path=path) from None
+    try:
+        return parse(text)
+    except BVHError as exc:
+        raise BVHError(exc.reason, exc.line, path) from None
 
 
 # --- Writing ---------------------------------------------------------------------------
@@ -170,10 +311,6 @@ def read(path) -> BVH:
 DEFAULT_DECIMALS = 6
 """Decimals for a clip that has no text of its own, or whose values are all integers."""
 
-_MOTION = re.compile(r"^[ \t]*MOTION[ \t]*(?=\r?$)", re.M | re.I)
-"""The MOTION keyword on a line of its own (a joint may be called "MOTION_capture")."""
-
-_LINE = re.compile(r"\s*[^\r\n]*(?:\r\n|\r|\n|$)")
 _FRACTION = re.compile(r"\.(\d+)")
 _SPACE = re.compile(r"(\s+)")
 
@@ -232,49 +369,46 @@ def dumps(bvh: BVH, columns: Iterable[int] | None = None, decimals: int | None =
 
 
 def _motion_values_start(text: str) -> int:
-    """Offset of the first motion value: after MOTION and its Frames and Frame Time lines."""
-    pos = _MOTION.search(text).end()
-    for _ in range(2):
-        pos = _LINE.match(text, pos).end()
-    return pos
+    """Offset of the first motion value: the line after MOTION's Frames and Frame Time lines."""
+    lines = _lines(text)
+    k = next(k for k, line in enumerate(lines) if line.words == [line.words[0]] and line.keyword == "motion")
+    return lines[k + 3].start if k + 3 < len(lines) else len(text)
 
 
 def _generate(bvh: BVH, decimals: int) -> str:
     """Full BVH text for a clip made in memory (tab-indented, LF line endings)."""
-    out = ["HIERARCHY"]
 
     def number(v: float) -> str:
         return f"{v:.{decimals}f}"
 
-    def joint(index: int, depth: int) -> None:
-        j = bvh.joints[index]
-        pad = "\t" * depth
+    children: list[list[int]] = [[] for _ in bvh.joints]
+    for i, j in enumerate(bvh.joints):
+        if j.parent >= 0:
+            children[j.parent].append(i)
+    out = ["HIERARCHY"]
+    order: list[int] = []
+    # Depth first with an explicit stack (no recursion, so any depth of hierarchy works).
+    todo = [(i, 0, False) for i, j in reversed(list(enumerate(bvh.joints))) if j.parent < 0]
+    while todo:
+        index, depth, closing = todo.pop()
+        j, pad = bvh.joints[index], "\t" * depth
+        if closing:
+            if j.end_site is not None:
+                end = " ".join(number(v) for v in j.end_site)
+                out.extend((f"{pad}\tEnd Site", pad + "\t{", f"{pad}\t\tOFFSET {end}", pad + "\t}"))
+            out.append(pad + "}")
+            continue
+        order.append(index)
         out.append(f"{pad}{'ROOT' if j.parent < 0 else 'JOINT'} {j.name}")
         out.append(pad + "{")
         out.append(f"{pad}\tOFFSET {' '.join(number(v) for v in j.offset)}")
         out.append(f"{pad}\tCHANNELS {len(j.channels)} {' '.join(j.channels)}")
-        for child in bvh.children(index):
-            joint(child, depth + 1)
-        if j.end_site is not None:
-            end = " ".join(number(v) for v in j.end_site)
-            out.extend((f"{pad}\tEnd Site", pad + "\t{", f"{pad}\t\tOFFSET {end}", pad + "\t}"))
-        out.append(pad + "}")
-
-    order: list[int] = []
-
-    def visit(index: int) -> None:
-        order.append(index)
-        for child in bvh.children(index):
-            visit(child)
-
-    for root in (i for i, j in enumerate(bvh.joints) if j.parent < 0):
-        visit(root)
+        todo.append((index, depth, True))
+        todo.extend((c, depth + 1, False) for c in reversed(children[index]))
     starts = np.cumsum([0] + [len(bvh.joints[i].channels) for i in order[:-1]])
     in_order = order == list(range(len(bvh.joints)))
     if not in_order or any(bvh.joints[i].channel_start != s for i, s in zip(order, starts, strict=True)):
         raise BVHError("joints must be listed depth-first with their channels in that order to be written")
-    for root in (i for i, j in enumerate(bvh.joints) if j.parent < 0):
-        joint(root, 0)
     out += ["MOTION", f"Frames: {bvh.frame_count}", f"Frame Time: {bvh.frame_time:.8g}"]
     fmt = " ".join([f"%.{decimals}f"] * bvh.motion.shape[1])
     out += [fmt % tuple(row) for row in bvh.motion.tolist()]

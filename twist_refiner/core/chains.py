@@ -147,6 +147,7 @@ class _Skeleton:
             if p is not None:
                 self.children[p].append(i)
         self.depth = [self._depth(i) for i in range(len(self.names))]
+        self.subtree = self._subtree_sizes()
         self.extent = np.ptp(self.heads, axis=0) if len(self.names) else np.zeros(3)
         self.size = float(np.linalg.norm(self.extent))
 
@@ -158,6 +159,15 @@ class _Skeleton:
             seen.add(i)
             depth += 1
         return depth
+
+    def _subtree_sizes(self) -> list[int]:
+        """Bones at and below each bone, deepest first: no recursion, so any depth of hierarchy works."""
+        sizes = [1] * len(self.names)
+        for i in sorted(range(len(self.names)), key=lambda k: -self.depth[k]):
+            p = self.parent[i]
+            if p is not None and self.depth[p] < self.depth[i]:
+                sizes[p] += sizes[i]
+        return sizes
 
     def is_descendant(self, i: int, ancestor: int) -> bool:
         """True when `ancestor` is above `i` in the hierarchy."""
@@ -194,7 +204,7 @@ def _chains_from_roles(skel: _Skeleton, roles: dict[tuple[str, str], list[int]],
             if "hand" in picked and "finger" not in picked:
                 kids = skel.children[picked["hand"]]
                 if kids:
-                    picked["finger"] = max(kids, key=lambda c: _subtree_size(skel, c))
+                    picked["finger"] = max(kids, key=lambda c: skel.subtree[c])
             for k, role in enumerate(limb_roles[:-1]):
                 if role not in targets or role not in picked:
                     continue
@@ -211,10 +221,6 @@ def _chains_from_roles(skel: _Skeleton, roles: dict[tuple[str, str], list[int]],
                     Chain(skel.names[picked[role]], skel.names[child], skel.names[grand] if grand is not None else None)
                 )
     return chains
-
-
-def _subtree_size(skel: _Skeleton, i: int) -> int:
-    return 1 + sum(_subtree_size(skel, c) for c in skel.children[i])
 
 
 def _detect_by_names(skel: _Skeleton) -> list[Chain]:
@@ -304,7 +310,7 @@ def _detect_by_hierarchy(skel: _Skeleton) -> list[Chain]:
     roots = [i for i in range(len(skel.names)) if skel.parent[i] is None]
     if not roots:
         return []
-    root = max(roots, key=lambda r: _subtree_size(skel, r))
+    root = max(roots, key=lambda r: skel.subtree[r])
     paths = _limb_paths(skel, kids)
     best: list[Chain] = []
     for lateral in (0, 1, 2):
@@ -350,7 +356,7 @@ def _mirrored_limbs(
             if k + 2 < len(path):
                 grand: int | None = path[k + 2]
             else:
-                grand = max(kids[child], key=lambda c: _subtree_size(skel, c)) if kids[child] else None
+                grand = max(kids[child], key=lambda c: skel.subtree[c]) if kids[child] else None
             if skel.distinct(parent, child):
                 limb_chains.append(
                     Chain(skel.names[parent], skel.names[child], skel.names[grand] if grand is not None else None)

@@ -457,12 +457,25 @@ def _kinematic_offset(jumps, samples: int, max_len: int):
     return offset, records
 
 
-def _checked_settings(settings: RefineSettings, fps: float) -> tuple[float, int]:
-    """The threshold per sample (radians) and the longest interval in samples."""
+SETTING_LIMITS = {"threshold": (0.0, 1e6), "max_interval": (0.0, 1e6)}
+"""Open-below, closed-above ranges of the float settings (°/s, s): one check for every entry point."""
+
+
+def check_settings(settings: RefineSettings) -> None:
+    """Raise ValueError naming the setting that is not a known estimator or a finite number in range."""
     if settings.estimator not in ESTIMATORS:
         raise ValueError(f"unknown estimator {settings.estimator!r}; choose one of {', '.join(ESTIMATORS)}")
-    if not fps > 0:
-        raise ValueError("the frame rate must be positive")
+    for name, (low, high) in SETTING_LIMITS.items():
+        value = getattr(settings, name)
+        if not (isinstance(value, (int, float, np.floating)) and low < value <= high):
+            raise ValueError(f"{name} must be a number above {low:g} and at most {high:g}, not {value!r}")
+
+
+def _checked_settings(settings: RefineSettings, fps: float) -> tuple[float, int]:
+    """The threshold per sample (radians) and the longest interval in samples."""
+    check_settings(settings)
+    if not 0 < fps < np.inf:
+        raise ValueError(f"the frame rate must be a positive finite number, not {fps!r}")
     return np.radians(settings.threshold) / fps, max(1, int(round(settings.max_interval * fps)))
 
 
