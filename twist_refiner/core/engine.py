@@ -476,7 +476,7 @@ def _checked_settings(settings: RefineSettings, fps: float) -> tuple[float, int]
     check_settings(settings)
     if not 0 < fps < np.inf:
         raise ValueError(f"the frame rate must be a positive finite number, not {fps!r}")
-    return np.radians(settings.threshold) / fps, max(1, int(round(settings.max_interval * fps)))
+    return np.radians(settings.threshold) / fps, max(1, round(settings.max_interval * fps))
 
 
 def _normalized(geometry: ChainGeometry) -> ChainGeometry:
