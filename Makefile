@@ -1,13 +1,18 @@
-# Twist Refiner: set-up, tests on Blender 4.2 / 4.5 / 5.0, extension build, demo, benchmarks.
+# Twist Refiner: set-up, tests on Blender 4.2 to 5.2, extension build, demo, benchmarks.
 #
-#   make demo    refine the built-in example clip headlessly (sets up what it needs)
-#   make test    lint, pure-numpy tests, then the Blender tests on bpy 4.2, 4.5 and 5.0
-#   make lint    ruff check and ruff format --check (settings in pyproject.toml)
-#   make build   dist/twist_refiner-0.1.0.zip, built and validated by Blender's own tool
+#   make demo         refine the built-in example clip headlessly (sets up what it needs)
+#   make test         everything below: lint, numpy tests, bpy 4.2 / 4.5 / 5.0 / 5.2, real binaries, window
+#   make lint         ruff check and ruff format --check (settings in pyproject.toml)
+#   make test-app     the real Blender binaries (Debian's 4.3.2 and 5.2.2 LTS, or BLENDER=/path/to/blender)
+#   make test-5.2     the Blender tests on the bpy 5.2 module (Python 3.13, inside the trixie root)
+#   make test-window  Blender's full UI under Xvfb, driven with real mouse and key events
+#   make roots        build the Debian roots that hold those binaries (done by the targets above)
+#   make build        dist/twist_refiner-0.1.0.zip, built and validated by Blender's own tool
 #
 # Each venv is made once, in a cache folder outside the repository (.venvs is a link to it), so a
 # second clone or a second run on the same machine reuses it; a stamp file inside a venv makes later
-# runs skip pip entirely.
+# runs skip pip entirely. The Debian roots live in the same cache (tools/blender_roots.sh, stamped and
+# locked the same way).
 
 PYTHON ?= python3.11
 CACHE  ?= $(or $(XDG_CACHE_HOME),$(HOME)/.cache)/twist_refiner
@@ -29,7 +34,14 @@ STAMP42 := $(VENVS)/bpy42/$(STAMP)
 STAMP45 := $(VENVS)/bpy45/$(STAMP)
 STAMP50 := $(VENVS)/bpy501/$(STAMP)
 
-.PHONY: setup lint test test-core test-4.2 test-4.5 test-5.0 build validate demo bench clean
+# Real binaries: Debian roots built by tools/blender_roots.sh, run through tools/blender_root.
+ROOTS := PYTHON=$(CORE_PY) tools/blender_roots.sh
+IN_TRIXIE := tools/blender_root trixie
+# The real-binary tests fail, instead of skipping, when a root they need is missing.
+REAL_ENV := TWIST_REFINER_ROOTS=required
+
+.PHONY: setup lint test test-core test-4.2 test-4.5 test-5.0 test-5.2 test-app test-window roots build validate demo \
+	bench clean
 
 setup: $(CORE_STAMP) $(STAMP42) $(STAMP45) $(STAMP50)
 
@@ -68,9 +80,25 @@ test-4.5: $(STAMP45)
 test-5.0: $(STAMP50)
 	@$(call pytest,Blender 5.0,$(PY50),tests/blender)
 
+roots: $(CORE_STAMP)
+	@$(ROOTS) trixie sid bpy52
+
+test-5.2: $(CORE_STAMP)
+	@$(ROOTS) bpy52
+	@$(call pytest,Blender 5.2 (bpy module in the trixie root),$(IN_TRIXIE) /opt/bpy52/bin/python,tests/blender)
+
+# With BLENDER=/path/to/blender the user's own binary is tested instead, and no root is built.
+test-app: $(CORE_STAMP)
+	@$(if $(BLENDER),echo "=== real Blender: BLENDER=$(BLENDER)",$(ROOTS) trixie sid)
+	@$(call pytest,real Blender binaries,$(REAL_ENV) $(CORE_PY),tests/app)
+
+test-window: $(CORE_STAMP)
+	@$(if $(BLENDER),echo "=== Blender window: BLENDER=$(BLENDER)",$(ROOTS) trixie sid)
+	@$(call pytest,Blender in a window,$(REAL_ENV) $(CORE_PY),tests/window)
+
 # Every run goes ahead even when an earlier one failed (-k); the result fails if any did.
 test: setup
-	@$(MAKE) --no-print-directory -k lint test-core test-4.2 test-4.5 test-5.0 || \
+	@$(MAKE) --no-print-directory -k lint test-core test-4.2 test-4.5 test-5.0 test-5.2 test-app test-window || \
 		{ echo "*** make test: at least one run failed (see the *** lines above)"; exit 1; }
 
 # Built with the oldest supported Blender's tool; `validate` checks with all three.

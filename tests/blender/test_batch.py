@@ -279,8 +279,14 @@ def test_interrupt_leaves_no_partial_output(tmp_path):
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "TMPDIR": str(scratch)},
     )  # fmt: skip
     try:
-        first = proc.stdout.readline()  # wait until the workers are busy
-        assert first.startswith("[1/6]"), first + proc.stderr.read()
+        # Wait until the workers are busy. Blender may print lines of its own first (in a Debian
+        # root: "WARNING Could not get a list of mounted file-systems").
+        first = ""
+        for line in proc.stdout:
+            first += line
+            if line.startswith("[1/6]"):
+                break
+        assert "[1/6]" in first, first + proc.stderr.read()
         proc.send_signal(signal.SIGINT)
         rest, err = proc.communicate(timeout=60)
     finally:
