@@ -134,7 +134,8 @@ def assert_no_partial_output(folder: Path, out_dir: Path, scratch: Path) -> None
     time.sleep(0.5)
     processes = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True, check=True).stdout
     assert str(scratch) not in processes  # every worker has ended
-    assert not any(scratch.iterdir())  # and the run's job files are gone
+    # and the run's job files are gone (Blender's own sound client may leave an empty pulse-* folder)
+    assert not list(scratch.glob("twist_refiner_batch_*"))
 
 
 @pytest.fixture(scope="module", params=blenders(), ids=lambda b: b.label)

@@ -108,9 +108,10 @@ class WindowSession:
         width, height = self.size
         self._stdout = open(self.workdir / "blender.stdout", "w")  # noqa: SIM115 (closed in close())
         self._stderr = open(self.workdir / "blender.stderr", "w")  # noqa: SIM115
+        startup = ["--factory-startup"] if self.factory_startup else []
+        geometry = ["--window-geometry", "0", "0", str(width), str(height)]
         self._blender = self.blender.popen(
-            *(["--factory-startup"] if self.factory_startup else []), "-noaudio", "--window-geometry", "0", "0", str(width), str(height),
-            *self.args, "--python", DRIVER, "--", self.session,
+            *startup, "-noaudio", *geometry, *self.args, "--python", DRIVER, "--", self.session,
             home=self.home, env={"DISPLAY": self.display}, stdout=self._stdout, stderr=self._stderr,
         )  # fmt: skip
         ready = self.session / "ready.json"

@@ -137,7 +137,7 @@ def test_detect_pick_refine_undo(session: WindowSession, space: str):
     assert_no_python_errors(s, "Twist tab")
 
     before = keys(s, ARMATURE)
-    detect = s.find_button(space, "anim.refine_twist(detect_only=True)", fx=0.25)
+    detect = s.find_button(space, "anim.detect_twist(", fx=0.25)
     s.click(detect, settle=1.0)
     s.screenshot(f"{tag}_detected")
     found = results(s)
@@ -152,7 +152,7 @@ def test_detect_pick_refine_undo(session: WindowSession, space: str):
     interval = picked["intervals"][picked["active_index"]]
     assert picked["frame"] == interval["frame_start"] and picked["active_bone"] == interval["bone"]
 
-    refine = s.find_button(space, "anim.refine_twist(detect_only=False)", fx=0.75)
+    refine = s.find_button(space, "anim.refine_twist(", fx=0.75)
     s.click(refine, settle=1.0)
     shot = s.screenshot(f"{tag}_refined")
     s.crop(shot, s.region(space, "UI"), s.artifacts / f"panel_{tag}.png")
