@@ -10,6 +10,7 @@ a failure restores every curve it had touched.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 
 import bpy
@@ -280,6 +281,27 @@ def read_bone(
     # (T, n) viewed over channel-major storage: each channel stays contiguous for the conversions.
     values = np.array(cols).T if len(frames) else np.zeros((0, n))
     return BoneKeys(pose_bone.name, mode, data_path, group, curves, static, frames, values, filled)
+
+
+def fingerprint(
+    channels: anim_io.ActionChannels, pose_bones: list[bpy.types.PoseBone], known: dict[str, BoneKeys] | None = None
+) -> str:
+    """A digest of the bones' rotation keys (every key's frame and value), to tell later
+    whether anything changed them. Bones in `known` are digested from the keys already read."""
+    digest = hashlib.blake2b(digest_size=16)
+    for pose_bone in pose_bones:
+        data_path, n = rotation_path(pose_bone.rotation_mode)
+        data_path = pose_bone.path_from_id(data_path)
+        keys = (known or {}).get(pose_bone.name)
+        if keys is not None and keys.data_path == data_path:
+            arrays = [ck.co for ck in keys.curves if ck is not None]
+        else:
+            curves = (channels.find(data_path, i) for i in range(n))
+            arrays = [CurveKeys.read(fc).co for fc in curves if fc is not None]
+        digest.update(data_path.encode())
+        for co in arrays:
+            digest.update(co.tobytes())
+    return digest.hexdigest()
 
 
 @dataclass

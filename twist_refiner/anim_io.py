@@ -88,6 +88,19 @@ def channels_for(obj: bpy.types.Object) -> ActionChannels | None:
     action, slot = assigned_action(obj)
     if action is None:
         return None
+    return _channels(action, slot)
+
+
+def channels_in(obj: bpy.types.Object, action: bpy.types.Action) -> ActionChannels:
+    """The F-curves another action (a copy of the assigned one) holds for the slot the object
+    plays, found by the slot's identifier."""
+    _assigned, slot = assigned_action(obj)
+    if _SLOTTED and slot is not None:
+        slot = next((s for s in action.slots if s.identifier == slot.identifier), None)
+    return _channels(action, slot)
+
+
+def _channels(action: bpy.types.Action, slot) -> ActionChannels:
     if not _SLOTTED:
         return ActionChannels(action, None, action.fcurves, action.groups)
     if slot is None:
@@ -101,6 +114,15 @@ def channels_for(obj: bpy.types.Object) -> ActionChannels | None:
     if not _CHANNELBAG_ONLY and len(action.slots) and action.slots[0] == slot:
         return ActionChannels(action, slot, action.fcurves, action.groups)
     return ActionChannels(action, slot, None)
+
+
+def assign_action(obj: bpy.types.Object, action: bpy.types.Action) -> None:
+    """Make `action` the object's action, on the slot named as the one it played (4.4+)."""
+    anim = obj.animation_data_create()
+    identifier = anim.action_slot.identifier if _SLOTTED and anim.action_slot is not None else None
+    anim.action = action
+    if _SLOTTED and anim.action_slot is None and len(action.slots):
+        anim.action_slot = next((s for s in action.slots if s.identifier == identifier), action.slots[0])
 
 
 def edit_problem(obj: bpy.types.Object) -> str | None:

@@ -14,7 +14,7 @@ from bpy.props import BoolProperty
 from . import anim_io, preferences, properties, refine, results
 from .core import engine
 
-SETTINGS = ("threshold", "estimator", "frame_range", "max_interval", "use_markers")
+SETTINGS = ("threshold", "estimator", "frame_range", "max_interval", "min_confidence", "use_markers")
 """Operator properties mirrored by the scene's Twist settings (`Scene.twist_refiner`)."""
 
 
@@ -28,6 +28,7 @@ class _TwistRun:
     estimator: properties.estimator_property(options={"SKIP_SAVE"})
     frame_range: properties.frame_range_property(options={"SKIP_SAVE"})
     max_interval: properties.max_interval_property(options={"SKIP_SAVE"})
+    min_confidence: properties.min_confidence_property(options={"SKIP_SAVE"})
     use_markers: properties.markers_property(options={"SKIP_SAVE"})
 
     @classmethod
@@ -69,6 +70,8 @@ class _TwistRun:
                 settings=settings,
                 frame_range=self.frame_range,
                 detect_only=self.detect_only_run(),
+                min_confidence=self.min_confidence,
+                keep_original=True,
                 report=self.report,
                 progress=lambda done, total: wm.progress_update(done / max(total, 1)),
             )

@@ -15,7 +15,7 @@ import bpy
 import numpy as np
 from bpy.props import EnumProperty
 
-from . import anim_io, menus, refine, rig, rig_chains
+from . import anim_io, menus, original, refine, rig, rig_chains
 from .core import outcome
 
 EDITORS = (("VIEW3D", "VIEW_3D"), ("GRAPH", "GRAPH_EDITOR"), ("DOPESHEET", "DOPESHEET_EDITOR"))
@@ -74,8 +74,10 @@ def active_armature(context: bpy.types.Context) -> bpy.types.Object | None:
 
 
 def active_action(context: bpy.types.Context) -> bpy.types.Action | None:
+    """The action whose results are shown: the assigned one, or the refined one while its
+    original is played for comparison."""
     obj = active_armature(context)
-    return anim_io.assigned_action(obj)[0] if obj is not None else None
+    return original.results_action(obj) if obj is not None else None
 
 
 def blocking_reason(context: bpy.types.Context) -> str | None:
@@ -183,6 +185,19 @@ class TWIST_UL_intervals(bpy.types.UIList):
         return flags, new_order.tolist()
 
 
+def draw_compare(layout: bpy.types.UILayout, playing_original: bool) -> None:
+    """A/B against the kept original take, and the way back to it."""
+    box = layout.box()
+    row = box.row(align=True)
+    row.operator(
+        "anim.twist_compare_original",
+        text="Original (A/B)" if playing_original else "Refined (A/B)",
+        icon="HIDE_OFF" if playing_original else "FORCE_VORTEX",
+        depress=playing_original,
+    )
+    row.operator("anim.twist_restore_original", text="Restore", icon="LOOP_BACK")
+
+
 def interval_details(layout: bpy.types.UILayout, context: bpy.types.Context, item) -> None:
     """The active interval in full: chain, frames, peak, confidence, what it is and why."""
     col = layout.box().column(align=True)
@@ -196,6 +211,12 @@ def interval_details(layout: bpy.types.UILayout, context: bpy.types.Context, ite
         col.label(text=f"Frames {item.frame_start}-{item.frame_end} ({frames} frame" + ("s)" if frames != 1 else ")"))
         col.label(text=f"Peak offset {item.peak:+.1f}°")
     col.label(text=f"Confidence {item.confidence:.2f}")
+    if status not in outcome.FLAGGED_ONLY and item.state != "IGNORED":
+        row = col.row(align=True)
+        row.prop(item, "strength", slider=True)
+        sub = row.row(align=True)
+        sub.enabled = item.strength < 1.0
+        sub.prop(item, "ease", text="Ease")
     if item.reason:
         wrapped_label(col, context, item.reason[0].upper() + item.reason[1:])
 
@@ -230,9 +251,13 @@ class TwistMainPanel(_TwistPanel):
         row.enabled = reason is None
         row.operator("anim.detect_twist", text="Detect", icon=menus.DETECT_ICON)
         row.operator("anim.refine_twist", text="Refine Twist", icon=menus.REFINE_ICON)
+        shown = action
+        action = active_action(context)
         clear = layout.row()
         clear.enabled = action is not None and len(action.twist_refiner_results.intervals) > 0
         clear.operator("anim.twist_results_clear", text="Clear", icon="X")
+        if original.original_of(action) is not None:
+            draw_compare(layout, playing_original=shown is not action)
         if reason is not None:
             wrapped_label(layout, context, reason, icon="ERROR")
         elif action is not None:
@@ -260,6 +285,7 @@ class TwistSettingsPanel(_TwistPanel):
         col.prop(settings, "frame_range")
         col.prop(settings, "max_interval")
         col.label(text=interval_hint(context.scene))
+        col.prop(settings, "min_confidence")
         col.prop(settings, "use_markers")
 
 
@@ -334,6 +360,7 @@ class TwistResultsPanel(_TwistPanel):
         )
         column_headers(layout)
         layout.template_list("TWIST_UL_intervals", "", res, "intervals", res, "active_index", rows=6)
+        layout.prop(context.scene.twist_refiner, "jump_sets_preview")
         if 0 <= res.active_index < len(res.intervals):
             interval_details(layout, context, res.intervals[res.active_index])
         row = layout.row(align=True)

@@ -42,6 +42,12 @@ INTERVAL_STATE_ITEMS = [
 STATUS_ITEMS = [(key.upper(), label, label) for key, label in outcome.STATUS_LABELS.items()]
 """What became of an interval (core.outcome's statuses, upper-case as Blender's enums are)."""
 
+REVIEW_SETTINGS = ("jump_sets_preview",)
+"""Scene settings of the review, not of a run (the runs' redo panel does not show them)."""
+
+DEFAULT_EASE = 3
+"""Frames a partial Strength fades in and out over, until the animator sets another."""
+
 THRESHOLD_DESCRIPTION = (
     "Smallest counter-rotation speed between parent and child that is flagged, in degrees "
     "per second, so it means the same at any frame rate: 120°/s is 1° between frames at "
@@ -110,6 +116,19 @@ def markers_property(**options):
     )
 
 
+def min_confidence_property(**options):
+    """The lowest confidence corrected, as the scene settings and the operators offer it."""
+    return FloatProperty(
+        name="Minimum Confidence",
+        description="Intervals with a lower confidence are flagged but not corrected (0 corrects all)",
+        default=0.0,
+        min=0.0,
+        max=1.0,
+        subtype="FACTOR",
+        **options,
+    )
+
+
 def estimator_key(enum_value: str) -> str:
     """The engine's estimator name for a UI enum value."""
     return enum_value.lower()
@@ -122,7 +141,13 @@ class TwistRefinerSettings(bpy.types.PropertyGroup):
     estimator: estimator_property()
     frame_range: frame_range_property()
     max_interval: max_interval_property()
+    min_confidence: min_confidence_property()
     use_markers: markers_property()
+    jump_sets_preview: BoolProperty(
+        name="Set Preview Range",
+        description="Go to Interval also sets the preview range to the interval with a margin, to play it in a loop",
+        default=False,
+    )
 
 
 class TwistChain(bpy.types.PropertyGroup):
@@ -168,6 +193,24 @@ class TwistInterval(bpy.types.PropertyGroup):
         default="PENDING",
     )
     applied: BoolProperty(name="Corrected", description="This interval was corrected in the action")
+    strength: FloatProperty(
+        name="Strength",
+        description=(
+            "Share of the offset Refine Twist removes: 1 corrects fully, less keeps part of it (eased in and out at "
+            "the interval's edges), 0 keeps it all"
+        ),
+        default=1.0,
+        min=0.0,
+        max=1.0,
+        subtype="FACTOR",
+    )
+    ease: IntProperty(
+        name="Ease (frames)",
+        description="Frames over which a partial Strength fades in and out at the interval's edges, so it adds no jump",
+        default=DEFAULT_EASE,
+        min=0,
+        soft_max=30,
+    )
     status: EnumProperty(
         name="Status",
         description="What the interval is and what was done with it",
@@ -189,6 +232,20 @@ class TwistResults(bpy.types.PropertyGroup):
     threshold: FloatProperty(name="Threshold (°/s)", description="The threshold of the last run, degrees per second")
     detect_only: BoolProperty(name="Detect Only", description="The last run only flagged, changing nothing")
     warnings: StringProperty(name="Warnings", description="What the last run warned about, one warning a line")
+    original: PointerProperty(
+        type=bpy.types.Action,
+        name="Original",
+        description="The take from before the first Refine Twist, kept for comparison and to go back",
+    )
+    refined: PointerProperty(
+        type=bpy.types.Action,
+        name="Refined",
+        description="On a kept original: the refined action it belongs to",
+    )
+    keys_fingerprint: StringProperty(
+        name="Keys Fingerprint",
+        description="Digest of the chain bones' rotation keys as the last Refine Twist wrote them",
+    )
     advice: StringProperty(
         name="Advice", description="What to change when flagged intervals could not be corrected (frame rate, range)"
     )

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from . import action_data, anim_io, results, rig, rig_chains
-from .core import engine, outcome, rate_advice
+from . import action_data, anim_io, original, results, rig, rig_chains
+from .core import blend, engine, outcome, rate_advice
 from .core.chains import Chain
 
 FRAME_RANGES = ("ACTION", "SCENE", "PREVIEW")
@@ -72,8 +72,72 @@ def _complement(samples: int, ranges: list[tuple[int, int]]) -> list[tuple[int, 
     return out
 
 
-def _frame_intervals(chain_results, timeline: np.ndarray, keep, detect_only: bool, bounds: outcome.Limits):
-    """Chain -> the engine's intervals in scene frames, each with its outcome."""
+def _partial_corrections(chain_results, timeline: np.ndarray, action, min_confidence: float, detect_only: bool):
+    """Where less than the whole offset is removed: below `min_confidence` none, and where the
+    stored review gives an interval a Strength below 1, that share. Returns (chain -> spans for
+    `blend.weights`, (chain, interval index) -> its outcome)."""
+    stored = results.strengths(action)
+    spacing = float(np.median(np.diff(timeline))) if len(timeline) > 1 else 1.0
+    spans: dict[Chain, list[blend.Span]] = {}
+    partial: dict[tuple[Chain, int], outcome.Outcome] = {}
+    for chain, result in chain_results.items():
+        for k, iv in enumerate(result.intervals):
+            if not iv.corrected:
+                continue
+            if iv.confidence < min_confidence:
+                spans.setdefault(chain, []).append(blend.Span(iv.first, iv.last, 0.0))
+                partial[(chain, k)] = outcome.Outcome(
+                    "low_confidence",
+                    f"confidence {iv.confidence:.2f} is below Minimum Confidence {min_confidence:.2f}: left as it is",
+                )
+                continue
+            first, last = float(timeline[iv.first]), float(timeline[iv.last])
+            share = next(
+                (
+                    (strength, ease)
+                    for start, end, strength, ease in stored.get((chain.parent, chain.child), [])
+                    if start <= last and first <= end
+                ),
+                None,
+            )
+            if share is not None:
+                strength, ease = share
+                spans.setdefault(chain, []).append(blend.Span(iv.first, iv.last, strength, round(ease / spacing)))
+                verb = "will be corrected" if detect_only else "corrected"
+                partial[(chain, k)] = outcome.Outcome(
+                    "to_correct" if detect_only else "blended",
+                    f"{verb} at {strength:.0%} strength, easing over {ease} frame(s) at each edge",
+                )
+    return spans, partial
+
+
+def _original_rotations(obj, action, channels, bones: list[str], keys, limits, timeline: np.ndarray):
+    """The bones' rotations in the kept original take, when their keys are still exactly as the
+    last run wrote them (so working from the original loses no edit of the animator's); else None.
+
+    Refining from the original makes a second run honour a changed review (an interval ignored
+    or blended after it was corrected) instead of finding nothing left to correct.
+    """
+    kept = original.original_of(action)
+    stored = action.twist_refiner_results.keys_fingerprint
+    pose = [obj.pose.bones[name] for name in bones]
+    if kept is None or not stored or action_data.fingerprint(channels, pose, keys) != stored:
+        return None
+    source = anim_io.channels_in(obj, kept)
+    out = {}
+    for name in bones:
+        try:
+            bk = action_data.read_bone(source, obj.pose.bones[name], limits)
+        except action_data.KeyDataError:
+            return None
+        if bk is None or not np.array_equal(bk.frames, keys[name].frames):
+            return None
+        out[name] = bk.quaternions() if np.array_equal(bk.frames, timeline) else bk.sample(timeline)
+    return out
+
+
+def _frame_intervals(chain_results, timeline: np.ndarray, keep, detect_only: bool, bounds: outcome.Limits, partial):
+    """Chain -> the engine's intervals in scene frames, each with its outcome (`partial` first)."""
 
     def frame(i: int) -> int:
         return round(float(timeline[i]))
@@ -86,12 +150,12 @@ def _frame_intervals(chain_results, timeline: np.ndarray, keep, detect_only: boo
             for first, last in keep[chain]:
                 kept[first : last + 1] = True
         rows = []
-        for iv in result.intervals:
+        for k, iv in enumerate(result.intervals):
             ignored = kept is not None and not kept[iv.first : iv.last + 1].all()
-            what = outcome.classify(
+            what = partial.get((chain, k)) or outcome.classify(
                 iv.first, iv.last, iv.corrected, ignored=ignored, detect_only=detect_only, limits=bounds
             )
-            corrected = iv.corrected and not ignored
+            corrected = iv.corrected and not ignored and what.status != "low_confidence"
             rows.append(
                 results.FrameInterval(
                     chain.parent,
@@ -188,8 +252,11 @@ def object_problem(obj: bpy.types.Object | None) -> str | None:
         return "No active object"
     if obj.type != "ARMATURE":
         return f'"{obj.name}" is not an armature'
-    if anim_io.assigned_action(obj)[0] is None:
+    action = anim_io.assigned_action(obj)[0]
+    if action is None:
         return f'"{obj.name}" has no animation data or no action assigned'
+    if original.refined_of(action) is not None:
+        return f'"{obj.name}" plays the original take for comparison: press Compare to go back to the refined one'
     return anim_io.edit_problem(obj)
 
 
@@ -200,10 +267,16 @@ def refine_object(
     chains: list[Chain] | None = None,
     frame_range: str = "ACTION",
     detect_only: bool = False,
+    min_confidence: float = 0.0,
+    keep_original: bool = False,
     report: Callable[[set[str], str], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> RefineSummary:
     """Detect (and unless `detect_only`, remove) twist errors in `obj`'s assigned action.
+
+    Intervals below `min_confidence` are flagged, not corrected; a stored interval's Strength
+    below 1 corrects it in part. With `keep_original`, the first run that changes keys keeps a
+    copy of the action as it was (see `original`).
 
     Raises RefineError with a message for the user; the action is then exactly as it was.
     `report({'WARNING'}, msg)` receives warnings; `progress(done, total)` chain counts.
@@ -277,6 +350,9 @@ def refine_object(
     for name in bones:
         bk = keys[name]
         rotations[name] = bk.quaternions() if np.array_equal(bk.frames, timeline) else bk.sample(timeline)
+    from_original = None if detect_only else _original_rotations(obj, action, channels, bones, keys, limits, timeline)
+    if from_original is not None:
+        rotations = from_original
 
     render = scene.render
     fps = render.fps / render.fps_base
@@ -302,6 +378,12 @@ def refine_object(
     if progress is not None:
         progress(len(used), len(used))
 
+    spans, partial = _partial_corrections(chain_results, timeline, action, min_confidence, detect_only)
+    if spans and not detect_only:
+        offsets = {c: r.offset for c, r in chain_results.items()}
+        weights = {c: blend.weights(len(timeline), chain_spans) for c, chain_spans in spans.items()}
+        current = blend.apply(rotations, used, geometries, offsets, weights)
+
     bounds = outcome.Limits(
         len(timeline),
         max(1, round(settings.max_interval * sample_rate)),
@@ -309,7 +391,7 @@ def refine_object(
         fps,
         limits is not None,
     )
-    intervals = _frame_intervals(chain_results, timeline, keep, detect_only, bounds)
+    intervals = _frame_intervals(chain_results, timeline, keep, detect_only, bounds, partial)
     too_long = rate_advice.too_long_count(chain_results, bounds)
     advice = ""
     if too_long:
@@ -357,9 +439,14 @@ def refine_object(
                 names = "WXYZ" if len(bw.keys.curves) == 4 else "XYZ"
                 channel_list = ", ".join(names[i] for i in bw.created_curves)
                 warn(f'"{bw.keys.bone}": created F-curves for its unkeyed rotation channel(s) {channel_list}')
+        made = False
+        if keep_original and writes:
+            kept, made = original.keep(action)
         try:
             action_data.apply_writes(channels, writes)
         except Exception as exc:
+            if made:
+                original.forget(action, kept)
             raise RefineError(f"Writing the corrected keys failed, the action was restored: {exc}") from None
 
     all_intervals = [iv for ivs in intervals.values() for iv in ivs]
@@ -381,6 +468,8 @@ def refine_object(
             f"largest {largest:.0f}°, {seconds:.2f} s"
         )
     message += _left_alone(all_intervals, detect_only)
+    if from_original is not None:
+        message += " (from the original take)"
     results.store(
         action,
         all_intervals,
@@ -392,4 +481,8 @@ def refine_object(
         warnings=warnings,
         advice=advice,
     )
+    if keep_original and not detect_only and original.original_of(action) is not None:
+        pose = [obj.pose.bones[name] for name in bones]
+        unchanged = {name: keys[name] for name in bones if name not in bones_changed}
+        action.twist_refiner_results.keys_fingerprint = action_data.fingerprint(channels, pose, unchanged)
     return RefineSummary(intervals, bones_changed, largest, seconds, message, detect_only, warnings)

@@ -11,6 +11,8 @@ from dataclasses import dataclass, replace
 
 import bpy
 
+from . import properties
+
 MARKER_PREFIX = "Twist "
 
 
@@ -59,7 +61,7 @@ def store(
     if scene is not None:
         remove_markers(scene, marker_keys(action))
     previous = [_frozen(iv) for iv in res.intervals]
-    fresh = [(fi, _inherited_state(fi, previous)) for fi in intervals]
+    fresh = [(fi, _inherited(fi, previous)) for fi in intervals]
     fresh += [
         (replace(old, reason="corrected by an earlier run"), state)
         for old, state in previous
@@ -81,7 +83,7 @@ def store(
         item.applied = (fi.corrected and not detect_only) or fi.status == "corrected"
         item.status = (fi.status or ("to_correct" if detect_only or not fi.corrected else "corrected")).upper()
         item.reason = fi.reason
-        item.state = state
+        item.state, item.strength, item.ease = state
     res.active_index = 0 if len(res.intervals) else -1
     res.summary = summary
     res.estimator = estimator
@@ -95,8 +97,9 @@ CORRECTED = ("corrected", "blended")
 """Statuses of intervals whose correction is in the keys."""
 
 
-def _frozen(item) -> tuple[FrameInterval, str]:
-    """A stored interval as (FrameInterval, review state), safe to keep while the list is rebuilt."""
+def _frozen(item) -> tuple[FrameInterval, tuple[str, float, int]]:
+    """A stored interval as (FrameInterval, its review: state, strength, ease), safe to keep
+    while the list is rebuilt."""
     interval = FrameInterval(
         item.bone,
         item.child,
@@ -108,19 +111,34 @@ def _frozen(item) -> tuple[FrameInterval, str]:
         item.status.lower(),
         item.reason,
     )
-    return interval, item.state
+    return interval, (item.state, item.strength, item.ease)
 
 
-def _inherited_state(fi: FrameInterval, previous: list[tuple[FrameInterval, str]]) -> str:
-    """The review state of a reviewed earlier interval of the same chain that overlaps `fi`."""
-    for old, state in previous:
+UNREVIEWED = ("PENDING", 1.0, properties.DEFAULT_EASE)
+"""The review of a new interval: pending, full strength, the default ease."""
+
+
+def _inherited(fi: FrameInterval, previous: list[tuple[FrameInterval, tuple]]) -> tuple[str, float, int]:
+    """The review (state, strength, ease) of an earlier reviewed interval of the same chain
+    that overlaps `fi`, so re-detecting keeps the animator's choices."""
+    for old, review in previous:
         if (
-            state != "PENDING"
+            review[:2] != UNREVIEWED[:2]
             and (old.bone, old.child) == (fi.bone, fi.child)
             and _overlaps(old.frame_start, old.frame_end, fi.frame_start, fi.frame_end)
         ):
-            return state
-    return "PENDING"
+            return review
+    return UNREVIEWED
+
+
+def strengths(action: bpy.types.Action) -> dict[tuple[str, str], list[tuple[int, int, float, int]]]:
+    """(parent, child) -> (first frame, last frame, strength, ease frames) of the intervals the
+    animator gave a Strength below 1 (and did not ignore)."""
+    out: dict[tuple[str, str], list[tuple[int, int, float, int]]] = {}
+    for iv in action.twist_refiner_results.intervals:
+        if iv.strength < 1.0 and iv.state != "IGNORED":
+            out.setdefault((iv.bone, iv.child), []).append((iv.frame_start, iv.frame_end, iv.strength, iv.ease))
+    return out
 
 
 def ignored_ranges(action: bpy.types.Action) -> dict[tuple[str, str], list[tuple[int, int]]]:

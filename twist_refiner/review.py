@@ -10,7 +10,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import EnumProperty, IntProperty
 
-from . import anim_io, properties, results
+from . import anim_io, original, properties, results
 
 
 def _poll_results(cls, context: bpy.types.Context) -> bool:
@@ -20,7 +20,7 @@ def _poll_results(cls, context: bpy.types.Context) -> bool:
     if obj is None or obj.type != "ARMATURE":
         message = "Select an armature"
     else:
-        action = anim_io.assigned_action(obj)[0]
+        action = original.results_action(obj)
         if action is None:
             message = f'"{obj.name}" has no action'
         elif not len(action.twist_refiner_results.intervals):
@@ -32,7 +32,7 @@ def _poll_results(cls, context: bpy.types.Context) -> bool:
 
 def _results(context: bpy.types.Context) -> tuple[bpy.types.Object, bpy.types.Action]:
     obj = context.active_object
-    return obj, anim_io.assigned_action(obj)[0]
+    return obj, original.results_action(obj)
 
 
 _SELECT_ON_POSE_BONE = "select" in bpy.types.PoseBone.bl_rna.properties
@@ -63,8 +63,37 @@ def show_bone(obj: bpy.types.Object, name: str) -> bool:
     return True
 
 
+PREVIEW_MARGIN = 10
+"""Frames shown before and after an interval when Go to Interval frames it."""
+
+FRAMED_EDITORS = ("GRAPH_EDITOR", "DOPESHEET_EDITOR")
+
+
+def frame_interval(context: bpy.types.Context, start: int, end: int, keep_preview: bool) -> int:
+    """Frame start..end (with a margin) in every Graph Editor and Dope Sheet of the window, through
+    Blender's own Frame Preview Range; the preview range stays set only if `keep_preview`.
+    Returns how many editors were framed."""
+    scene = context.scene
+    before = (scene.use_preview_range, scene.frame_preview_start, scene.frame_preview_end)
+    scene.use_preview_range = True
+    scene.frame_preview_start, scene.frame_preview_end = start - PREVIEW_MARGIN, end + PREVIEW_MARGIN
+    framed = 0
+    screen = context.window.screen if context.window is not None else None
+    for area in screen.areas if screen is not None else ():
+        region = next((r for r in area.regions if r.type == "WINDOW"), None)
+        if area.type in FRAMED_EDITORS and region is not None:
+            with context.temp_override(area=area, region=region):
+                if bpy.ops.anim.scene_range_frame.poll():
+                    bpy.ops.anim.scene_range_frame()
+                    framed += 1
+    if not keep_preview:
+        scene.use_preview_range, scene.frame_preview_start, scene.frame_preview_end = before
+    return framed
+
+
 class ANIM_OT_twist_interval_select(bpy.types.Operator):
-    """Go to the interval's first frame and select its bone"""
+    """Go to the interval's first frame with its bone selected and shown, and frame the interval in the \
+Graph Editor and Dope Sheet"""
 
     bl_idname = "anim.twist_interval_select"
     bl_label = "Go to Interval"
@@ -83,6 +112,8 @@ class ANIM_OT_twist_interval_select(bpy.types.Operator):
         item = res.intervals[self.index]
         res.active_index = self.index
         context.scene.frame_set(item.frame_start)
+        settings = getattr(context.scene, "twist_refiner", None)
+        frame_interval(context, item.frame_start, item.frame_end, bool(settings and settings.jump_sets_preview))
         if not show_bone(obj, item.bone):
             self.report({"WARNING"}, f'"{obj.name}" has no bone "{item.bone}" any more')
             return {"FINISHED"}
@@ -136,5 +167,56 @@ class ANIM_OT_twist_results_clear(bpy.types.Operator):
         return {"FINISHED"}
 
 
-_classes = (ANIM_OT_twist_interval_select, ANIM_OT_twist_interval_review, ANIM_OT_twist_results_clear)
+def _poll_original(cls, context: bpy.types.Context) -> bool:
+    """Shared poll: an armature playing a refined action with a kept original, or that original."""
+    obj = context.active_object
+    action = anim_io.assigned_action(obj)[0] if obj is not None and obj.type == "ARMATURE" else None
+    if action is None or (original.original_of(action) is None and original.refined_of(action) is None):
+        cls.poll_message_set("No original take is kept: it is kept by the first Refine Twist that changes keys")
+        return False
+    return True
+
+
+class ANIM_OT_twist_compare_original(bpy.types.Operator):
+    """Play the take from before the first Refine Twist instead of the refined one, or back (A/B)"""
+
+    bl_idname = "anim.twist_compare_original"
+    bl_label = "Compare with Original"
+    bl_options = {"REGISTER", "UNDO"}
+
+    poll = classmethod(_poll_original)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        now = original.compare(context.active_object)
+        self.report({"INFO"}, f"Playing the {now} take")
+        return {"FINISHED"}
+
+
+class ANIM_OT_twist_restore_original(bpy.types.Operator):
+    """Put the take from before the first Refine Twist back in place of the refined action, \
+discarding the corrections (Undo brings them back)"""
+
+    bl_idname = "anim.twist_restore_original"
+    bl_label = "Restore Original Take"
+    bl_options = {"REGISTER", "UNDO"}
+
+    poll = classmethod(_poll_original)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        obj = context.active_object
+        refined = original.results_action(obj)
+        if anim_io.assigned_action(obj)[0] is not refined:
+            original.compare(obj)
+        restored = original.restore(refined)
+        self.report({"INFO"}, f'Restored the original take of "{restored.name}"')
+        return {"FINISHED"}
+
+
+_classes = (
+    ANIM_OT_twist_interval_select,
+    ANIM_OT_twist_interval_review,
+    ANIM_OT_twist_results_clear,
+    ANIM_OT_twist_compare_original,
+    ANIM_OT_twist_restore_original,
+)
 register, unregister = bpy.utils.register_classes_factory(_classes)

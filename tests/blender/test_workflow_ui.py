@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import re
 
+import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
@@ -77,7 +78,9 @@ def test_the_entries_sit_beside_blenders_curve_clean_up_menus(addon) -> None:
 
 def test_the_threshold_shows_its_unit_and_the_redo_panel_offers_every_sidebar_setting(addon) -> None:
     settings = bpy.types.Scene.bl_rna.properties["twist_refiner"].fixed_type.properties
-    sidebar = {p.identifier for p in settings} - BUILTIN
+    from twist_refiner import properties
+
+    sidebar = {p.identifier for p in settings} - BUILTIN - set(properties.REVIEW_SETTINGS)
     for op in (bpy.ops.anim.detect_twist, bpy.ops.anim.refine_twist):
         props = op.get_rna_type().properties
         assert sidebar <= set(props.keys()), sidebar - set(props.keys())
@@ -212,3 +215,128 @@ def test_a_range_starting_inside_an_error_says_so(twisted) -> None:
     assert [iv.status for iv in arm] == ["RANGE_EDGE"], _rows(obj)
     assert "may lie before the start" in arm[0].reason and "widen the Frame Range" in arm[0].reason
     assert "cut by the frame range's edge" in res.summary
+
+
+# --- non-destructive: strength, original take, A/B, restore ------------------------------------
+
+
+def _child_global(obj, chain) -> np.ndarray:
+    """The child's orientation in the parent's parent space (parent ⊗ rest ⊗ child), per frame."""
+    from twist_refiner import rig
+    from twist_refiner.core import quaternion as Q
+
+    rest = rig.chain_geometry(obj.data, chain).child_rest
+    parent = test_review.bone_rotations(obj, chain.parent)[1]
+    child = test_review.bone_rotations(obj, chain.child)[1]
+    return Q.multiply(Q.multiply(parent, rest), child)
+
+
+def test_a_strength_below_one_corrects_in_part_with_eased_edges_and_keeps_the_child(twisted) -> None:
+    from twist_refiner.core import quaternion as Q
+
+    obj, clean = twisted
+    arm = test_review.ARM
+    first, last, degrees = test_review.INJECTED[arm]
+    assert _run(obj, bpy.ops.anim.detect_twist) == {"FINISHED"}
+    res = obj.animation_data.action.twist_refiner_results
+    row = next(iv for iv in res.intervals if iv.bone == arm.parent)
+    row.strength, row.ease = 0.5, 3
+    held = _child_global(obj, arm)
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
+    row = next(iv for iv in res.intervals if iv.bone == arm.parent)
+    assert (row.status, row.applied, row.strength) == ("BLENDED", True, 0.5)
+    assert "50% strength" in row.reason
+    frames, parent = test_review.bone_rotations(obj, arm.parent)
+    error = np.degrees(Q.angle_between(parent, clean[arm.parent]))
+    inside = (frames >= first) & (frames <= last)
+    middle = (frames >= first + 4) & (frames <= last - 4)
+    assert np.allclose(error[middle], 0.5 * degrees, atol=1.0)  # half the 60° error is kept
+    assert error[frames == first][0] < 0.3 * degrees and error[frames == last][0] < 0.3 * degrees  # eased edges
+    assert error[~inside].max() < 1e-3
+    # The blended offset still goes through the exact correction: the child's global orientation is kept.
+    assert np.degrees(Q.angle_between(_child_global(obj, arm), held)).max() < 1e-3
+
+
+def test_minimum_confidence_flags_without_correcting(twisted) -> None:
+    obj, _clean = twisted
+    before = test_review.key_snapshot(obj)
+    assert _run(obj, bpy.ops.anim.refine_twist, min_confidence=1.0) == {"FINISHED"}
+    res = obj.animation_data.action.twist_refiner_results
+    assert {iv.status for iv in res.intervals} == {"LOW_CONFIDENCE"}
+    assert all("below Minimum Confidence 1.00" in iv.reason and not iv.applied for iv in res.intervals)
+    after = test_review.key_snapshot(obj)
+    assert all(np.array_equal(before[k], after[k]) for k in before)
+    assert bpy.context.scene.twist_refiner.min_confidence == 1.0
+
+
+def test_the_original_take_is_kept_compared_and_restored_after_save_and_reopen(twisted, tmp_path) -> None:
+    obj, clean = twisted
+    arm = test_review.ARM
+    name, object_name = obj.animation_data.action.name, obj.name
+    twisted_keys = test_review.key_snapshot(obj)
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
+    refined_keys = test_review.key_snapshot(obj)
+    kept = obj.animation_data.action.twist_refiner_results.original
+    assert kept is not None and kept.name == name + " [original]" and kept.use_fake_user
+    assert len(kept.twist_refiner_results.intervals) == 0
+    # A second run keeps the same original: the take from before the first one.
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
+    assert len([a for a in bpy.data.actions if a.name.endswith(" [original]")]) == 1
+
+    path = str(tmp_path / "refined.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    obj = bpy.data.objects[object_name]
+    assert test_review.key_snapshot(obj).keys() == refined_keys.keys()
+
+    with bpy.context.temp_override(object=obj, active_object=obj, selected_objects=[obj]):
+        assert bpy.ops.anim.twist_compare_original() == {"FINISHED"}  # A/B: the original plays
+        assert obj.animation_data.action.name == name + " [original]"
+        snapshot = test_review.key_snapshot(obj)
+        assert all(np.array_equal(twisted_keys[k], snapshot[k]) for k in twisted_keys)
+        assert test_review.error_degrees(obj, clean, arm.parent, *test_review.INJECTED[arm][:2]) > 50.0
+        assert not bpy.ops.anim.detect_twist.poll() and not bpy.ops.anim.refine_twist.poll()
+        assert bpy.ops.anim.twist_interval_select.poll()  # the results are still the refined action's
+        assert bpy.ops.anim.twist_compare_original() == {"FINISHED"}  # and back
+        assert obj.animation_data.action.name == name
+        assert test_review.error_degrees(obj, clean, arm.parent, *test_review.INJECTED[arm][:2]) < 1.0
+
+        assert bpy.ops.anim.twist_restore_original() == {"FINISHED"}
+    action = obj.animation_data.action
+    assert action.name == name and not action.use_fake_user
+    assert [a.name for a in bpy.data.actions] == [name]
+    snapshot = test_review.key_snapshot(obj)
+    assert all(np.array_equal(twisted_keys[k], snapshot[k]) for k in twisted_keys)
+    res = action.twist_refiner_results
+    assert len(res.intervals) == 2 and {iv.status for iv in res.intervals} == {"TO_CORRECT"}
+    assert res.original is None and res.refined is None
+
+
+def test_a_second_refine_works_from_the_original_unless_the_keys_were_edited(twisted) -> None:
+    obj, clean = twisted
+    arm, leg = test_review.ARM, test_review.LEG
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
+    res = obj.animation_data.action.twist_refiner_results
+    # Ignored after it was corrected: the next Refine puts the original keys back there.
+    leg_index = next(i for i, iv in enumerate(res.intervals) if iv.bone == leg.parent)
+    assert _run(obj, bpy.ops.anim.twist_interval_review, index=leg_index, state="IGNORED") == {"FINISHED"}
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
+    assert res.summary.endswith("(from the original take)")
+    assert test_review.error_degrees(obj, clean, leg.parent, *test_review.INJECTED[leg][:2]) > 40.0
+    assert test_review.error_degrees(obj, clean, arm.parent, *test_review.INJECTED[arm][:2]) < 1.0
+    assert {(iv.bone, iv.status) for iv in res.intervals} == {(arm.parent, "CORRECTED"), (leg.parent, "IGNORED")}
+    # A hand edit on a chain bone: the keys are refined as they are now, the edit stays.
+    fc = _rotation_curves(obj, arm.parent)[0]
+    fc.keyframe_points[5].co.y += 0.2
+    fc.update()
+    edited = fc.keyframe_points[5].co.y
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
+    assert not res.summary.endswith("(from the original take)")
+    assert fc.keyframe_points[5].co.y == edited
+
+
+def _rotation_curves(obj, name: str) -> list:
+    """The bone's rotation F-curves."""
+    from tests.blender.test_operator import rotation_curves
+
+    return rotation_curves(obj, name)
