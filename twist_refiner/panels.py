@@ -360,7 +360,9 @@ class TwistResultsPanel(_TwistPanel):
         )
         column_headers(layout)
         layout.template_list("TWIST_UL_intervals", "", res, "intervals", res, "active_index", rows=6)
-        layout.prop(context.scene.twist_refiner, "jump_sets_preview")
+        row = layout.row(align=True)
+        for name in ("show_plot", "show_shading", "jump_sets_preview"):
+            row.prop(context.scene.twist_refiner, name, toggle=True)
         if 0 <= res.active_index < len(res.intervals):
             interval_details(layout, context, res.intervals[res.active_index])
         row = layout.row(align=True)

@@ -42,7 +42,7 @@ INTERVAL_STATE_ITEMS = [
 STATUS_ITEMS = [(key.upper(), label, label) for key, label in outcome.STATUS_LABELS.items()]
 """What became of an interval (core.outcome's statuses, upper-case as Blender's enums are)."""
 
-REVIEW_SETTINGS = ("jump_sets_preview",)
+REVIEW_SETTINGS = ("jump_sets_preview", "show_shading", "show_plot")
 """Scene settings of the review, not of a run (the runs' redo panel does not show them)."""
 
 DEFAULT_EASE = 3
@@ -116,6 +116,13 @@ def markers_property(**options):
     )
 
 
+def _redraw(context: bpy.types.Context) -> None:
+    """The shading and the plot follow the settings and the selected interval at once."""
+    from . import overlay
+
+    overlay.tag_redraw(context)
+
+
 def min_confidence_property(**options):
     """The lowest confidence corrected, as the scene settings and the operators offer it."""
     return FloatProperty(
@@ -143,6 +150,21 @@ class TwistRefinerSettings(bpy.types.PropertyGroup):
     max_interval: max_interval_property()
     min_confidence: min_confidence_property()
     use_markers: markers_property()
+    show_shading: BoolProperty(
+        name="Shade Intervals",
+        description="Shade the flagged frame ranges in the Graph Editor and Dope Sheet, coloured by status",
+        default=True,
+        update=lambda _self, context: _redraw(context),
+    )
+    show_plot: BoolProperty(
+        name="Twist Plot",
+        description=(
+            "Draw the twist of the selected interval's parent and child about the chain axis, before and after, "
+            "in the Graph Editor"
+        ),
+        default=True,
+        update=lambda _self, context: _redraw(context),
+    )
     jump_sets_preview: BoolProperty(
         name="Set Preview Range",
         description="Go to Interval also sets the preview range to the interval with a margin, to play it in a loop",
@@ -226,7 +248,12 @@ class TwistResults(bpy.types.PropertyGroup):
     intervals: CollectionProperty(
         type=TwistInterval, name="Intervals", description="The flagged intervals of the last run"
     )
-    active_index: IntProperty(name="Active Interval", description="The interval selected in the list", default=-1)
+    active_index: IntProperty(
+        name="Active Interval",
+        description="The interval selected in the list",
+        default=-1,
+        update=lambda _self, context: _redraw(context),
+    )
     summary: StringProperty(name="Summary", description="What the last run did")
     estimator: StringProperty(name="Estimator", description="The estimator of the last run")
     threshold: FloatProperty(name="Threshold (°/s)", description="The threshold of the last run, degrees per second")

@@ -340,3 +340,55 @@ def _rotation_curves(obj, name: str) -> list:
     from tests.blender.test_operator import rotation_curves
 
     return rotation_curves(obj, name)
+
+
+# --- the picture: the twist plot's series and the shading ------------------------------------
+
+
+def _level(series_values, frames, first, last) -> float:
+    """How far the values inside first..last sit from those just outside (degrees)."""
+    inside = (frames >= first + 2) & (frames <= last - 2)
+    outside = ((frames >= first - 6) & (frames < first - 1)) | ((frames > last + 1) & (frames <= last + 6))
+    return float(np.median(series_values[inside]) - np.median(series_values[outside]))
+
+
+def test_the_plot_shows_the_twist_level_shift_before_and_its_removal_after(twisted) -> None:
+    from twist_refiner import overlay
+
+    obj, _clean = twisted
+    arm = test_review.ARM
+    first, last, degrees = test_review.INJECTED[arm]
+    assert _run(obj, bpy.ops.anim.detect_twist) == {"FINISHED"}
+    res = obj.animation_data.action.twist_refiner_results
+    res.active_index = next(i for i, iv in enumerate(res.intervals) if iv.bone == arm.parent)
+    with bpy.context.temp_override(object=obj, active_object=obj):
+        plot = overlay.plot_for(bpy.context)
+    assert plot is not None and plot.after_label == "preview" and (plot.first, plot.last) == (first, last)
+    frames = plot.before.frames
+    assert frames[0] < first - 5 and frames[-1] > last + 5  # the interval with context on both sides
+    assert _level(plot.before.parent, frames, first, last) == pytest.approx(degrees, abs=3.0)
+    assert _level(plot.before.child, frames, first, last) == pytest.approx(-degrees, abs=3.0)
+    assert abs(_level(plot.after.parent, frames, first, last)) < 3.0  # the preview removes it
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
+    with bpy.context.temp_override(object=obj, active_object=obj):
+        plot = overlay.plot_for(bpy.context)
+    assert plot.after_label == "after"
+    assert _level(plot.before.parent, frames, first, last) == pytest.approx(degrees, abs=3.0)  # the kept original
+    assert abs(_level(plot.after.parent, frames, first, last)) < 3.0
+
+
+def test_the_shading_covers_each_interval_in_its_status_colour(long_error) -> None:
+    from twist_refiner import overlay
+
+    obj, _clean = long_error
+    assert _run(obj, bpy.ops.anim.detect_twist) == {"FINISHED"}
+    res = obj.animation_data.action.twist_refiner_results
+    with bpy.context.temp_override(object=obj, active_object=obj):
+        rects = overlay.shade_rects(bpy.context)
+    assert [(x0, x1) for x0, x1, _c in rects] == [(iv.frame_start - 0.5, iv.frame_end + 0.5) for iv in res.intervals]
+    flagged = [color for (_x0, _x1, color), iv in zip(rects, res.intervals, strict=True) if iv.status == "TOO_LONG"]
+    assert flagged and all(color[:3] == overlay.FLAGGED_COLOR[:3] for color in flagged)
+    bpy.context.scene.twist_refiner.show_shading = False
+    with bpy.context.temp_override(object=obj, active_object=obj):
+        assert overlay.shade_rects(bpy.context) == []
+    assert len(overlay._handlers) == 3  # shading in two editors, the plot in the Graph Editor
