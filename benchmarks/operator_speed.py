@@ -33,7 +33,7 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 import twist_refiner  # noqa: E402
-from twist_refiner import action_data, anim_io, rig, rig_chains  # noqa: E402
+from twist_refiner import action_data, anim_io, refine, rig, rig_chains  # noqa: E402
 from twist_refiner.core import engine, synthetic  # noqa: E402
 from twist_refiner.core import quaternion as Q  # noqa: E402
 
@@ -53,7 +53,7 @@ def build(rotate_mode: str, frames: int, rng: np.random.Generator, load: str) ->
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
     bpy.ops.import_anim.bvh(filepath=str(CLIP), rotate_mode=rotate_mode, update_scene_fps=True)
     obj = bpy.context.active_object
-    fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
+    fps = refine.scene_fps(bpy.context.scene)
     x = np.arange(1, frames + 1, dtype=np.float32)
     rotations = {}
     for pb in obj.pose.bones:
@@ -139,11 +139,9 @@ def engine_only(obj) -> float:
         for n in dict.fromkeys(n for c in chains for n in (c.parent, c.child))
     }
     geometries = rig.chain_geometries(obj.data, chains)
-    render = bpy.context.scene.render
+    fps = refine.scene_fps(bpy.context.scene)
     t0 = time.perf_counter()
-    engine.refine_chains(
-        rotations, chains, geometries, fps=render.fps / render.fps_base, settings=engine.RefineSettings()
-    )
+    engine.refine_chains(rotations, chains, geometries, fps=fps, settings=engine.RefineSettings())
     return time.perf_counter() - t0
 
 

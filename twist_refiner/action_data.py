@@ -18,6 +18,7 @@ import numpy as np
 
 from . import anim_io
 from .core import quaternion as Q
+from .errors import TwistError
 
 CHANGE_EPS = 1e-6
 """Radians (about 6e-5°): a frame whose rotation moved less than this is left exactly as it
@@ -48,7 +49,7 @@ _KEY_ATTRS = {
 }
 
 
-class KeyDataError(ValueError):
+class KeyDataError(TwistError):
     """The keys cannot be read or written as asked; the message says why, for the user."""
 
 

@@ -8,21 +8,7 @@ from __future__ import annotations
 
 import bpy
 
-from . import rig_chains
-
-
-def _poll_armature(cls, context: bpy.types.Context, *, needs_chains: bool = False) -> bool:
-    obj = context.active_object
-    message = None
-    if obj is None or obj.type != "ARMATURE":
-        message = "Select an armature"
-    elif obj.data.library is not None or obj.data.override_library is not None:
-        message = f'Armature "{obj.data.name}" is linked; its chains cannot be edited here'
-    elif needs_chains and not len(obj.data.twist_refiner_chains.chains):
-        message = "No stored chain to remove"
-    if message is not None:
-        cls.poll_message_set(message)
-    return message is None
+from . import checks, rig_chains
 
 
 class ANIM_OT_twist_chain_add(bpy.types.Operator):
@@ -34,7 +20,7 @@ class ANIM_OT_twist_chain_add(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return _poll_armature(cls, context)
+        return checks.poll(cls, checks.chain_edit_problem(context))
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         armature = context.active_object.data
@@ -61,7 +47,7 @@ class ANIM_OT_twist_chain_remove(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return _poll_armature(cls, context, needs_chains=True)
+        return checks.poll(cls, checks.chain_edit_problem(context, needs_chains=True))
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         chain_set = context.active_object.data.twist_refiner_chains
@@ -83,7 +69,7 @@ class ANIM_OT_twist_chains_edit(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return _poll_armature(cls, context)
+        return checks.poll(cls, checks.chain_edit_problem(context))
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         armature = context.active_object.data
@@ -101,7 +87,7 @@ class ANIM_OT_twist_chains_reset(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return _poll_armature(cls, context)
+        return checks.poll(cls, checks.chain_edit_problem(context))
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         found = rig_chains.reset_chains(context.active_object.data)

@@ -11,8 +11,9 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty
 
-from . import anim_io, preferences, properties, refine, results
+from . import anim_io, checks, preferences, properties, refine, results
 from .core import engine
+from .errors import TwistError
 
 SETTINGS = ("threshold", "estimator", "frame_range", "max_interval", "min_confidence", "use_markers")
 """Operator properties mirrored by the scene's Twist settings (`Scene.twist_refiner`)."""
@@ -33,11 +34,7 @@ class _TwistRun:
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        message = refine.object_problem(context.active_object)
-        if message is not None:
-            cls.poll_message_set(message)
-            return False
-        return True
+        return checks.poll(cls, checks.object_problem(context.active_object))
 
     def detect_only_run(self) -> bool:
         return True
@@ -67,6 +64,7 @@ class _TwistRun:
         try:
             summary = refine.refine_object(
                 obj,
+                scene=context.scene,
                 settings=settings,
                 frame_range=self.frame_range,
                 detect_only=self.detect_only_run(),
@@ -75,7 +73,7 @@ class _TwistRun:
                 report=self.report,
                 progress=lambda done, total: wm.progress_update(done / max(total, 1)),
             )
-        except refine.RefineError as exc:
+        except TwistError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         finally:

@@ -15,8 +15,9 @@ import bpy
 import numpy as np
 from bpy.props import EnumProperty
 
-from . import anim_io, menus, original, refine, rig, rig_chains
+from . import anim_io, checks, menus, original, refine, rig, rig_chains
 from .core import outcome
+from .text import plural
 
 EDITORS = (("VIEW3D", "VIEW_3D"), ("GRAPH", "GRAPH_EDITOR"), ("DOPESHEET", "DOPESHEET_EDITOR"))
 """(class name prefix, space type) of the editors whose sidebar gets the tab."""
@@ -68,40 +69,22 @@ def column_headers(layout: bpy.types.UILayout) -> None:
     sub.label(text="Peak  Review")
 
 
-def active_armature(context: bpy.types.Context) -> bpy.types.Object | None:
-    obj = context.active_object
-    return obj if obj is not None and obj.type == "ARMATURE" else None
-
-
 def active_action(context: bpy.types.Context) -> bpy.types.Action | None:
     """The action whose results are shown: the assigned one, or the refined one while its
     original is played for comparison."""
-    obj = active_armature(context)
+    obj = checks.active_armature(context)
     return original.results_action(obj) if obj is not None else None
-
-
-def blocking_reason(context: bpy.types.Context) -> str | None:
-    """Why Detect / Refine Twist cannot run now, in words for the panel; None if they can."""
-    obj = active_armature(context)
-    if obj is None:
-        return "Select an armature"
-    problem = refine.object_problem(obj)
-    if problem:
-        return problem
-    if not rig_chains.chains_for_object(obj):
-        return "No joint chains: add or detect them under Chains"
-    return None
 
 
 def threshold_hint(scene: bpy.types.Scene) -> str:
     """What the per-second threshold means between two frames at the scene's rate."""
-    fps = scene.render.fps / scene.render.fps_base
+    fps = refine.scene_fps(scene)
     return f"= {scene.twist_refiner.threshold / fps:.2g}° per frame at {fps:.4g} fps"
 
 
 def interval_hint(scene: bpy.types.Scene) -> str:
     """The Longest Interval in frames at the scene's rate: where a wrong scene rate shows."""
-    fps = scene.render.fps / scene.render.fps_base
+    fps = refine.scene_fps(scene)
     return f"= {round(scene.twist_refiner.max_interval * fps)} frames at {fps:.4g} fps"
 
 
@@ -208,7 +191,7 @@ def interval_details(layout: bpy.types.UILayout, context: bpy.types.Context, ite
     if item.frame_start == item.frame_end and status in outcome.FLAGGED_ONLY:
         col.label(text=f"Jump at frame {item.frame_start}: {item.peak:+.1f}°")
     else:
-        col.label(text=f"Frames {item.frame_start}-{item.frame_end} ({frames} frame" + ("s)" if frames != 1 else ")"))
+        col.label(text=f"Frames {item.frame_start}-{item.frame_end} ({plural(frames, 'frame')})")
         col.label(text=f"Peak offset {item.peak:+.1f}°")
     col.label(text=f"Confidence {item.confidence:.2f}")
     if status not in outcome.FLAGGED_ONLY and item.state != "IGNORED":
@@ -233,7 +216,7 @@ class TwistMainPanel(_TwistPanel):
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
-        obj = active_armature(context)
+        obj = checks.active_armature(context)
         if obj is None:
             layout.label(text="Select an armature to refine its action", icon="INFO")
             return
@@ -246,7 +229,7 @@ class TwistMainPanel(_TwistPanel):
             split = col.split(factor=0.36, align=True)
             split.label(text=kind)
             split.label(text=name, icon=icon)
-        reason = blocking_reason(context)
+        reason = checks.run_problem(context)
         row = layout.row(align=True)
         row.enabled = reason is None
         row.operator("anim.detect_twist", text="Detect", icon=menus.DETECT_ICON)
@@ -296,11 +279,11 @@ class TwistChainsPanel(_TwistPanel):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return active_armature(context) is not None
+        return checks.active_armature(context) is not None
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
-        armature = active_armature(context).data
+        armature = checks.active_armature(context).data
         chain_set = armature.twist_refiner_chains
         if not chain_set.initialized:
             found = rig_chains.detect(armature)
@@ -338,7 +321,7 @@ class TwistResultsPanel(_TwistPanel):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return active_armature(context) is not None
+        return checks.active_armature(context) is not None
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout

@@ -2,8 +2,10 @@
 """Refine one armature's assigned action in place: the Blender-side job shared by the
 operator and the batch.
 
-Order matters for the user's data: validate everything, read every key, run the engine,
-plan every write, and only then write, all or nothing.
+Order matters for the user's data: validate everything (`_validate`, `_usable_chains`),
+read every key (`_samples`), run the engine (`_detect`), plan every write (`_plan_writes`),
+and only then write (`_write`), all or nothing; then say what was done (`_message`) and
+store the results with the action.
 """
 
 from __future__ import annotations
@@ -15,14 +17,18 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from . import action_data, anim_io, original, results, rig, rig_chains
+from . import action_data, anim_io, checks, original, results, rig, rig_chains
 from .core import blend, engine, outcome, rate_advice
 from .core.chains import Chain
+from .errors import TwistError
+from .text import plural
 
 FRAME_RANGES = ("ACTION", "SCENE", "PREVIEW")
 
+Warn = Callable[[str], None]
 
-class RefineError(Exception):
+
+class RefineError(TwistError):
     """The object cannot be refined as asked; nothing was changed. The message is for the user."""
 
 
@@ -37,6 +43,344 @@ class RefineSummary:
     message: str
     detect_only: bool = False
     warnings: list[str] = field(default_factory=list)
+
+
+@dataclass
+class _Target:
+    """What a run works on, validated; no key read yet."""
+
+    obj: bpy.types.Object
+    action: bpy.types.Action
+    channels: anim_io.ActionChannels
+    limits: tuple[float, float] | None  # scene frames to work in; None: the whole action
+    chains: list[Chain]
+
+
+@dataclass
+class _Samples:
+    """The rotation keys of the chains that can be refined, on one timeline."""
+
+    chains: list[Chain]
+    geometries: dict[Chain, engine.ChainGeometry]
+    bones: list[str]
+    keys: dict[str, action_data.BoneKeys]
+    timeline: np.ndarray  # scene frames
+    rotations: dict[str, np.ndarray]  # (len(timeline), 4) per bone
+    from_original: bool  # rotations of the kept original take, not of the keys as they are
+
+
+@dataclass
+class _Detection:
+    """What the engine found: corrected rotations per bone, intervals per chain, rate advice."""
+
+    current: dict[str, np.ndarray]
+    intervals: dict[Chain, list[results.FrameInterval]]
+    advice: str
+
+
+def scene_fps(scene: bpy.types.Scene) -> float:
+    """The scene's frame rate in frames per second."""
+    return scene.render.fps / scene.render.fps_base
+
+
+def refine_object(
+    obj: bpy.types.Object,
+    *,
+    scene: bpy.types.Scene,
+    settings: engine.RefineSettings,
+    chains: list[Chain] | None = None,
+    frame_range: str = "ACTION",
+    detect_only: bool = False,
+    min_confidence: float = 0.0,
+    keep_original: bool = False,
+    report: Callable[[set[str], str], None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> RefineSummary:
+    """Detect (and unless `detect_only`, remove) twist errors in `obj`'s assigned action.
+
+    `scene` gives the frame rate and ranges. Intervals below `min_confidence` are flagged,
+    not corrected; a stored interval's Strength below 1 corrects it in part. With
+    `keep_original`, the first run that changes keys keeps a copy of the action as it was
+    (see `original`). Raises a TwistError with a message for the
+    user; the action is then exactly as it was. `report({'WARNING'}, msg)` receives
+    warnings; `progress(done, total)` chain counts.
+    """
+    t0 = time.perf_counter()
+    warnings: list[str] = []
+
+    def warn(msg: str) -> None:
+        warnings.append(msg)
+        if report is not None:
+            report({"WARNING"}, msg)
+
+    target = _validate(obj, scene, frame_range, chains)
+    samples = _samples(target, _usable_chains(target, detect_only, warn, warnings), detect_only, warn)
+    found = _detect(target, samples, scene, settings, detect_only, min_confidence, progress, warn)
+    bones_changed: list[str] = []
+    if not detect_only:
+        writes = _plan_writes(samples, found.current, warn)
+        _write(target, writes, keep_original)
+        bones_changed = [bw.keys.bone for bw in writes]
+    seconds = time.perf_counter() - t0
+    all_intervals = [iv for ivs in found.intervals.values() for iv in ivs]
+    message, largest = _message(all_intervals, len(samples.chains), bones_changed, seconds, detect_only)
+    if samples.from_original:
+        message += " (from the original take)"
+    results.store(
+        target.action,
+        all_intervals,
+        summary=message,
+        estimator=settings.estimator,
+        threshold=settings.threshold,
+        detect_only=detect_only,
+        scene=scene,
+        warnings=warnings,
+        advice=found.advice,
+    )
+    if keep_original and not detect_only and original.original_of(target.action) is not None:
+        _remember_keys(target, samples, bones_changed)
+    return RefineSummary(found.intervals, bones_changed, largest, seconds, message, detect_only, warnings)
+
+
+def _validate(obj: bpy.types.Object, scene: bpy.types.Scene, frame_range: str, chains: list[Chain] | None) -> _Target:
+    """Everything that can be checked before reading a key."""
+    problem = checks.object_problem(obj)
+    if problem:
+        raise RefineError(problem)
+    action, _slot = anim_io.assigned_action(obj)
+    channels = anim_io.channels_for(obj)
+    if channels is None or channels.fcurves is None or not len(channels.fcurves):
+        raise RefineError(f'Action "{action.name}" has no F-curves for "{obj.name}"')
+    limits = _frame_limits(scene, frame_range)
+    if chains is None:
+        chains = list(rig_chains.chains_for_object(obj))
+    if not chains:
+        raise RefineError(f'No joint chains found on "{obj.name}"; add chains in the Twist panel')
+    return _Target(obj, action, channels, limits, chains)
+
+
+def _usable_chains(
+    target: _Target, detect_only: bool, warn: Warn, warnings: list[str]
+) -> tuple[list[Chain], dict[Chain, engine.ChainGeometry], dict[str, action_data.BoneKeys | None]]:
+    """The chains that can be refined, their geometry and their bones' keys; each chain left out
+    is said why. Raises RefineError when none is left."""
+    obj, action = target.obj, target.action
+    chains, geometries = _chains_with_geometry(obj.data, target.chains, warn)
+    keys, used, unkeyed = _read_chain_keys(obj, target.channels, chains, target.limits, warn)
+    if not used:
+        if chains and len(unkeyed) == len(chains):
+            names = ", ".join(sorted({n for c in chains for n in (c.parent, c.child)}))
+            raise RefineError(f'Action "{action.name}" has no rotation curves on the chain bones ({names})')
+        raise RefineError(f'None of the chains of "{obj.name}" can be refined: ' + "; ".join(warnings))
+    if unkeyed:
+        warn("Skipped chains without rotation keys: " + ", ".join(f"{c.parent} > {c.child}" for c in unkeyed))
+    if not detect_only:
+        used = _unlocked(obj, used, warn)
+        if not used:
+            raise RefineError(f'None of the chains of "{obj.name}" can be refined: ' + "; ".join(warnings))
+    used = _without_rotating_bones_between(target, used, warn)
+    return used, geometries, keys
+
+
+def _without_rotating_bones_between(target: _Target, chains: list[Chain], warn: Warn) -> list[Chain]:
+    """The compensation holds the child across the bones between it and the parent only
+    while they keep their rest pose: a chain over a rotating twist bone is left alone."""
+    obj = target.obj
+    moving = {
+        c: [
+            b
+            for b in rig.between(obj.data, c.parent, c.child)
+            if action_data.leaves_rest(target.channels, obj.pose.bones[b])
+        ]
+        for c in chains
+    }
+    for chain, names in moving.items():
+        if names:
+            warn(_skip(chain, ", ".join(f'"{n}"' for n in names) + " between them rotates"))
+    used = [c for c in chains if not moving[c]]
+    if not used:
+        raise RefineError(
+            "Every chain spans a rotating bone between parent and child; pick direct children in the Twist panel"
+        )
+    return used
+
+
+def _samples(
+    target: _Target,
+    usable: tuple[list[Chain], dict[Chain, engine.ChainGeometry], dict[str, action_data.BoneKeys | None]],
+    detect_only: bool,
+    warn: Warn,
+) -> _Samples:
+    """The usable chains' rotations on one timeline (the union of their bones' keyed frames);
+    a refine works from the kept original take when the keys are as the last run left them."""
+    used, geometries, keys = usable
+    bones = list(dict.fromkeys(n for c in used for n in (c.parent, c.child)))
+    for name in bones:
+        if keys[name].filled:
+            warn(f'"{name}": its rotation channels are keyed on different frames; worked on their union')
+    timeline = keys[bones[0]].frames
+    if not all(np.array_equal(keys[n].frames, timeline) for n in bones[1:]):
+        timeline = np.unique(np.concatenate([keys[n].frames for n in bones]))
+    if len(timeline) < 3:
+        where = "in the frame range" if target.limits is not None else "in the action"
+        raise RefineError(f"The chain bones have {len(timeline)} keyed frame(s) {where}; refining needs at least 3")
+    rotations = {}
+    for name in bones:
+        bk = keys[name]
+        rotations[name] = bk.quaternions() if np.array_equal(bk.frames, timeline) else bk.sample(timeline)
+    obj, action, channels, limits = target.obj, target.action, target.channels, target.limits
+    from_original = None if detect_only else _original_rotations(obj, action, channels, bones, keys, limits, timeline)
+    if from_original is not None:
+        rotations = from_original
+    kept = {n: keys[n] for n in bones}
+    return _Samples(used, geometries, bones, kept, timeline, rotations, from_original is not None)
+
+
+def _detect(
+    target: _Target,
+    samples: _Samples,
+    scene: bpy.types.Scene,
+    settings: engine.RefineSettings,
+    detect_only: bool,
+    min_confidence: float,
+    progress: Callable[[int, int], None] | None,
+    warn: Warn,
+) -> _Detection:
+    """Run the engine on every usable chain, blend the partial corrections, classify what it found."""
+    timeline, used = samples.timeline, samples.chains
+    fps = scene_fps(scene)
+    # Sparse keys are further apart than a frame: the threshold is per second, so scale it.
+    sample_rate = fps / float(np.median(np.diff(timeline)))
+    keep = _kept_ranges(target.action, timeline, used)
+    if progress is not None:
+        progress(0, len(used))
+    try:
+        # All chains in one call: the engine finds their jumps in vectorized passes over blocks of chains.
+        current, chain_results = engine.refine_chains(
+            samples.rotations, used, samples.geometries, fps=sample_rate, settings=settings, keep=keep
+        )
+    except ValueError as exc:
+        raise RefineError(str(exc)) from None
+    if progress is not None:
+        progress(len(used), len(used))
+    spans, partial = _partial_corrections(chain_results, timeline, target.action, min_confidence, detect_only)
+    if spans and not detect_only:
+        offsets = {c: r.offset for c, r in chain_results.items()}
+        weights = {c: blend.weights(len(timeline), chain_spans) for c, chain_spans in spans.items()}
+        current = blend.apply(samples.rotations, used, samples.geometries, offsets, weights)
+    bounds = outcome.Limits(
+        len(timeline),
+        max(1, round(settings.max_interval * sample_rate)),
+        settings.max_interval,
+        fps,
+        target.limits is not None,
+    )
+    intervals = _frame_intervals(chain_results, timeline, keep, detect_only, bounds, partial)
+    too_long = rate_advice.too_long_count(chain_results, bounds)
+    advice = ""
+    if too_long:
+        rates = rate_advice.correcting_rates(
+            samples.rotations,
+            used,
+            samples.geometries,
+            settings=settings,
+            fps=fps,
+            spacing=fps / sample_rate,
+            range_limited=target.limits is not None,
+        )
+        advice = rate_advice.advice(too_long, bounds, rates)
+        warn(advice)
+    return _Detection(current, intervals, advice)
+
+
+def _kept_ranges(action: bpy.types.Action, timeline: np.ndarray, chains: list[Chain]):
+    """Per chain, the sample ranges the engine may correct (all but the ignored), or None."""
+    ignored = results.ignored_ranges(action)
+    if not ignored:
+        return None
+    return {
+        c: _complement(len(timeline), _sample_ranges(timeline, ignored.get((c.parent, c.child), []))) for c in chains
+    }
+
+
+def _plan_writes(samples: _Samples, current: dict[str, np.ndarray], warn: Warn) -> list[action_data.BoneWrite]:
+    """The key writes of every changed bone, planned and checked before any is made."""
+    timeline = samples.timeline
+    writes = []
+    for name in samples.bones:
+        bk = samples.keys[name]
+        # A bone's frames are a subset of the timeline: all of it, or rows of it.
+        everywhere = len(bk.frames) == len(timeline)
+        rows = None if everywhere else np.searchsorted(timeline, bk.frames)
+        plan = action_data.plan_write(bk, current[name] if everywhere else current[name][rows])
+        if not everywhere:
+            unkeyed = np.ones(len(timeline), bool)
+            unkeyed[rows] = False
+            lost = int(np.count_nonzero(action_data.moved(current[name], samples.rotations[name]) & unkeyed))
+            if lost:
+                warn(
+                    f'"{name}" has no keys on {lost} corrected frame(s) where other chain bones do; '
+                    "those were not changed"
+                )
+        if plan is not None:
+            writes.append(plan)
+    for bw in writes:
+        if bw.added_keys:
+            warn(f'"{bw.keys.bone}": added {bw.added_keys} key(s) on frames where a rotation channel had none')
+        if bw.created_curves:
+            names = "WXYZ" if len(bw.keys.curves) == 4 else "XYZ"
+            channel_list = ", ".join(names[i] for i in bw.created_curves)
+            warn(f'"{bw.keys.bone}": created F-curves for its unkeyed rotation channel(s) {channel_list}')
+    return writes
+
+
+def _write(target: _Target, writes: list[action_data.BoneWrite], keep_original: bool) -> None:
+    """Make every planned write, or none: a failure restores every touched curve (and drops
+    the original take this run kept)."""
+    made = False
+    if keep_original and writes:
+        kept, made = original.keep(target.action)
+    try:
+        action_data.apply_writes(target.channels, writes)
+    except Exception as exc:
+        if made:
+            original.forget(target.action, kept)
+        raise RefineError(f"Writing the corrected keys failed, the action was restored: {exc}") from None
+
+
+def _remember_keys(target: _Target, samples: _Samples, bones_changed: list[str]) -> None:
+    """Fingerprint the chain keys as this run left them: the next run may start from the original."""
+    pose = [target.obj.pose.bones[name] for name in samples.bones]
+    unchanged = {name: samples.keys[name] for name in samples.bones if name not in bones_changed}
+    fingerprint = action_data.fingerprint(target.channels, pose, unchanged)
+    target.action.twist_refiner_results.keys_fingerprint = fingerprint
+
+
+def _message(
+    all_intervals: list[results.FrameInterval],
+    chain_count: int,
+    bones_changed: list[str],
+    seconds: float,
+    detect_only: bool,
+) -> tuple[str, float]:
+    """The one-line summary of a run, and the largest offset it corrected (or found)."""
+    applied = [iv for iv in all_intervals if iv.corrected] if not detect_only else []
+    shown = applied if not detect_only else all_intervals
+    largest = max((abs(iv.peak) for iv in shown), default=0.0)
+    if not all_intervals:
+        message = f"No twist errors found on {plural(chain_count, 'chain')}, {seconds:.2f} s"
+    elif detect_only:
+        bones = len({iv.bone for iv in all_intervals})
+        message = (
+            f"Found {plural(len(all_intervals), 'interval')} on {plural(bones, 'bone')}, "
+            f"largest {largest:.0f}°, {seconds:.2f} s; nothing was changed"
+        )
+    else:
+        message = (
+            f"Refined {plural(len(applied), 'interval')} on {plural(len(bones_changed), 'bone')}, "
+            f"largest {largest:.0f}°, {seconds:.2f} s"
+        )
+    return message + _left_alone(all_intervals, detect_only), largest
 
 
 def _frame_limits(scene: bpy.types.Scene, frame_range: str) -> tuple[float, float] | None:
@@ -183,11 +527,7 @@ def _left_alone(intervals: list[results.FrameInterval], detect_only: bool) -> st
         return ""
     parts = [f"{n} {outcome.STATUS_PHRASES[status]}" for status, n in sorted(counts.items())]
     verb = "will be left as they are" if detect_only else "left as they were"
-    return f"; {_count(sum(counts.values()), 'interval')} {verb}: " + ", ".join(parts)
-
-
-def _count(n: int, word: str) -> str:
-    return f"{n} {word}" + ("" if n == 1 else "s")
+    return f"; {plural(sum(counts.values()), 'interval')} {verb}: " + ", ".join(parts)
 
 
 def _skip(chain: Chain, reason: str) -> str:
@@ -240,249 +580,3 @@ def _unlocked(obj, chains: list[Chain], warn) -> list[Chain]:
         else:
             out.append(chain)
     return out
-
-
-def object_problem(obj: bpy.types.Object | None) -> str | None:
-    """Why `obj`'s assigned action cannot be refined in place, or None if it can.
-
-    One check for the operator's poll, the panel and `refine_object`, so the greyed-out
-    button, its tooltip and the error of a scripted call all say the same thing.
-    """
-    if obj is None:
-        return "No active object"
-    if obj.type != "ARMATURE":
-        return f'"{obj.name}" is not an armature'
-    action = anim_io.assigned_action(obj)[0]
-    if action is None:
-        return f'"{obj.name}" has no animation data or no action assigned'
-    if original.refined_of(action) is not None:
-        return f'"{obj.name}" plays the original take for comparison: press Compare to go back to the refined one'
-    return anim_io.edit_problem(obj)
-
-
-def refine_object(
-    obj: bpy.types.Object,
-    *,
-    settings: engine.RefineSettings,
-    chains: list[Chain] | None = None,
-    frame_range: str = "ACTION",
-    detect_only: bool = False,
-    min_confidence: float = 0.0,
-    keep_original: bool = False,
-    report: Callable[[set[str], str], None] | None = None,
-    progress: Callable[[int, int], None] | None = None,
-) -> RefineSummary:
-    """Detect (and unless `detect_only`, remove) twist errors in `obj`'s assigned action.
-
-    Intervals below `min_confidence` are flagged, not corrected; a stored interval's Strength
-    below 1 corrects it in part. With `keep_original`, the first run that changes keys keeps a
-    copy of the action as it was (see `original`).
-
-    Raises RefineError with a message for the user; the action is then exactly as it was.
-    `report({'WARNING'}, msg)` receives warnings; `progress(done, total)` chain counts.
-    """
-    t0 = time.perf_counter()
-    warnings: list[str] = []
-
-    def warn(msg: str) -> None:
-        warnings.append(msg)
-        if report is not None:
-            report({"WARNING"}, msg)
-
-    problem = object_problem(obj)
-    if problem:
-        raise RefineError(problem)
-    action, _slot = anim_io.assigned_action(obj)
-    channels = anim_io.channels_for(obj)
-    if channels is None or channels.fcurves is None or not len(channels.fcurves):
-        raise RefineError(f'Action "{action.name}" has no F-curves for "{obj.name}"')
-    scene = bpy.context.scene
-    if obj.name not in scene.objects and obj.users_scene:
-        scene = obj.users_scene[0]  # its own scene's frame rate and ranges (a .blend in the batch)
-    limits = _frame_limits(scene, frame_range)
-    if chains is None:
-        chains = list(rig_chains.chains_for_object(obj))
-    if not chains:
-        raise RefineError(f'No joint chains found on "{obj.name}"; add chains in the Twist panel')
-    chains, geometries = _chains_with_geometry(obj.data, chains, warn)
-    keys, used, unkeyed = _read_chain_keys(obj, channels, chains, limits, warn)
-    if not used:
-        if chains and len(unkeyed) == len(chains):
-            names = ", ".join(sorted({n for c in chains for n in (c.parent, c.child)}))
-            raise RefineError(f'Action "{action.name}" has no rotation curves on the chain bones ({names})')
-        raise RefineError(f'None of the chains of "{obj.name}" can be refined: ' + "; ".join(warnings))
-    if unkeyed:
-        warn("Skipped chains without rotation keys: " + ", ".join(f"{c.parent} > {c.child}" for c in unkeyed))
-    if not detect_only:
-        used = _unlocked(obj, used, warn)
-        if not used:
-            raise RefineError(f'None of the chains of "{obj.name}" can be refined: ' + "; ".join(warnings))
-    # The compensation holds the child across the bones between it and the parent only
-    # while they keep their rest pose: a chain over a rotating twist bone is left alone.
-    moving = {
-        c: [b for b in rig.between(obj.data, c.parent, c.child) if action_data.leaves_rest(channels, obj.pose.bones[b])]
-        for c in used
-    }
-    for chain, names in moving.items():
-        if names:
-            warn(
-                f"Skipped chain {chain.parent} > {chain.child}: "
-                + ", ".join(f'"{n}"' for n in names)
-                + " between them rotates"
-            )
-    used = [c for c in used if not moving[c]]
-    if not used:
-        raise RefineError(
-            "Every chain spans a rotating bone between parent and child; pick direct children in the Twist panel"
-        )
-    bones = list(dict.fromkeys(n for c in used for n in (c.parent, c.child)))
-    for name in bones:
-        if keys[name].filled:
-            warn(f'"{name}": its rotation channels are keyed on different frames; worked on their union')
-
-    timeline = keys[bones[0]].frames
-    if not all(np.array_equal(keys[n].frames, timeline) for n in bones[1:]):
-        timeline = np.unique(np.concatenate([keys[n].frames for n in bones]))
-    if len(timeline) < 3:
-        where = "in the frame range" if limits is not None else "in the action"
-        raise RefineError(f"The chain bones have {len(timeline)} keyed frame(s) {where}; refining needs at least 3")
-    rotations = {}
-    for name in bones:
-        bk = keys[name]
-        rotations[name] = bk.quaternions() if np.array_equal(bk.frames, timeline) else bk.sample(timeline)
-    from_original = None if detect_only else _original_rotations(obj, action, channels, bones, keys, limits, timeline)
-    if from_original is not None:
-        rotations = from_original
-
-    render = scene.render
-    fps = render.fps / render.fps_base
-    # Sparse keys are further apart than a frame: the threshold is per second, so scale it.
-    sample_rate = fps / float(np.median(np.diff(timeline)))
-
-    ignored = results.ignored_ranges(action)
-    keep = None
-    if ignored:
-        keep = {
-            c: _complement(len(timeline), _sample_ranges(timeline, ignored.get((c.parent, c.child), []))) for c in used
-        }
-
-    if progress is not None:
-        progress(0, len(used))
-    try:
-        # All chains in one call: the engine finds their jumps in vectorized passes over blocks of chains.
-        current, chain_results = engine.refine_chains(
-            rotations, used, geometries, fps=sample_rate, settings=settings, keep=keep
-        )
-    except ValueError as exc:
-        raise RefineError(str(exc)) from None
-    if progress is not None:
-        progress(len(used), len(used))
-
-    spans, partial = _partial_corrections(chain_results, timeline, action, min_confidence, detect_only)
-    if spans and not detect_only:
-        offsets = {c: r.offset for c, r in chain_results.items()}
-        weights = {c: blend.weights(len(timeline), chain_spans) for c, chain_spans in spans.items()}
-        current = blend.apply(rotations, used, geometries, offsets, weights)
-
-    bounds = outcome.Limits(
-        len(timeline),
-        max(1, round(settings.max_interval * sample_rate)),
-        settings.max_interval,
-        fps,
-        limits is not None,
-    )
-    intervals = _frame_intervals(chain_results, timeline, keep, detect_only, bounds, partial)
-    too_long = rate_advice.too_long_count(chain_results, bounds)
-    advice = ""
-    if too_long:
-        rates = rate_advice.correcting_rates(
-            rotations,
-            used,
-            geometries,
-            settings=settings,
-            fps=fps,
-            spacing=fps / sample_rate,
-            range_limited=limits is not None,
-        )
-        advice = rate_advice.advice(too_long, bounds, rates)
-        warn(advice)
-
-    bones_changed: list[str] = []
-    if not detect_only:
-        writes = []
-        try:
-            for name in bones:
-                bk = keys[name]
-                # A bone's frames are a subset of the timeline: all of it, or rows of it.
-                everywhere = len(bk.frames) == len(timeline)
-                rows = None if everywhere else np.searchsorted(timeline, bk.frames)
-                plan = action_data.plan_write(bk, current[name] if everywhere else current[name][rows])
-                lost = 0
-                if not everywhere:
-                    unkeyed = np.ones(len(timeline), bool)
-                    unkeyed[rows] = False
-                    lost = int(np.count_nonzero(action_data.moved(current[name], rotations[name]) & unkeyed))
-                if lost:
-                    warn(
-                        f'"{name}" has no keys on {lost} corrected frame(s) where other chain bones do; '
-                        "those were not changed"
-                    )
-                if plan is not None:
-                    writes.append(plan)
-                    bones_changed.append(name)
-        except action_data.KeyDataError as exc:
-            raise RefineError(str(exc)) from None
-        for bw in writes:
-            if bw.added_keys:
-                warn(f'"{bw.keys.bone}": added {bw.added_keys} key(s) on frames where a rotation channel had none')
-            if bw.created_curves:
-                names = "WXYZ" if len(bw.keys.curves) == 4 else "XYZ"
-                channel_list = ", ".join(names[i] for i in bw.created_curves)
-                warn(f'"{bw.keys.bone}": created F-curves for its unkeyed rotation channel(s) {channel_list}')
-        made = False
-        if keep_original and writes:
-            kept, made = original.keep(action)
-        try:
-            action_data.apply_writes(channels, writes)
-        except Exception as exc:
-            if made:
-                original.forget(action, kept)
-            raise RefineError(f"Writing the corrected keys failed, the action was restored: {exc}") from None
-
-    all_intervals = [iv for ivs in intervals.values() for iv in ivs]
-    applied = [iv for iv in all_intervals if iv.corrected] if not detect_only else []
-    shown = applied if not detect_only else all_intervals
-    largest = max((abs(iv.peak) for iv in shown), default=0.0)
-    seconds = time.perf_counter() - t0
-    if not all_intervals:
-        message = f"No twist errors found on {_count(len(used), 'chain')}, {seconds:.2f} s"
-    elif detect_only:
-        message = (
-            f"Found {_count(len(all_intervals), 'interval')} "
-            f"on {_count(len({iv.bone for iv in all_intervals}), 'bone')}, "
-            f"largest {largest:.0f}°, {seconds:.2f} s; nothing was changed"
-        )
-    else:
-        message = (
-            f"Refined {_count(len(applied), 'interval')} on {_count(len(bones_changed), 'bone')}, "
-            f"largest {largest:.0f}°, {seconds:.2f} s"
-        )
-    message += _left_alone(all_intervals, detect_only)
-    if from_original is not None:
-        message += " (from the original take)"
-    results.store(
-        action,
-        all_intervals,
-        summary=message,
-        estimator=settings.estimator,
-        threshold=settings.threshold,
-        detect_only=detect_only,
-        scene=scene,
-        warnings=warnings,
-        advice=advice,
-    )
-    if keep_original and not detect_only and original.original_of(action) is not None:
-        pose = [obj.pose.bones[name] for name in bones]
-        unchanged = {name: keys[name] for name in bones if name not in bones_changed}
-        action.twist_refiner_results.keys_fingerprint = action_data.fingerprint(channels, pose, unchanged)
-    return RefineSummary(intervals, bones_changed, largest, seconds, message, detect_only, warnings)

@@ -10,24 +10,13 @@ from __future__ import annotations
 import bpy
 from bpy.props import EnumProperty, IntProperty
 
-from . import anim_io, original, properties, results
+from . import anim_io, checks, original, properties, results
+from .text import plural
 
 
 def _poll_results(cls, context: bpy.types.Context) -> bool:
     """Shared poll: an armature whose action has stored results."""
-    obj = context.active_object
-    message = None
-    if obj is None or obj.type != "ARMATURE":
-        message = "Select an armature"
-    else:
-        action = original.results_action(obj)
-        if action is None:
-            message = f'"{obj.name}" has no action'
-        elif not len(action.twist_refiner_results.intervals):
-            message = "No results: run Detect first"
-    if message is not None:
-        cls.poll_message_set(message)
-    return message is None
+    return checks.poll(cls, checks.results_problem(context))
 
 
 def _results(context: bpy.types.Context) -> tuple[bpy.types.Object, bpy.types.Action]:
@@ -146,7 +135,7 @@ class ANIM_OT_twist_interval_review(bpy.types.Operator):
         for item in targets:
             item.state = self.state
         label = {"ACCEPTED": "Accepted", "IGNORED": "Ignored", "PENDING": "Reset"}[self.state]
-        self.report({"INFO"}, f"{label} {len(targets)} interval" + ("" if len(targets) == 1 else "s"))
+        self.report({"INFO"}, f"{label} {plural(len(targets), 'interval')}")
         return {"FINISHED"}
 
 
@@ -163,18 +152,13 @@ class ANIM_OT_twist_results_clear(bpy.types.Operator):
         _obj, action = _results(context)
         count = len(action.twist_refiner_results.intervals)
         results.clear(action, context.scene)
-        self.report({"INFO"}, f"Cleared {count} interval" + ("" if count == 1 else "s"))
+        self.report({"INFO"}, f"Cleared {plural(count, 'interval')}")
         return {"FINISHED"}
 
 
 def _poll_original(cls, context: bpy.types.Context) -> bool:
     """Shared poll: an armature playing a refined action with a kept original, or that original."""
-    obj = context.active_object
-    action = anim_io.assigned_action(obj)[0] if obj is not None and obj.type == "ARMATURE" else None
-    if action is None or (original.original_of(action) is None and original.refined_of(action) is None):
-        cls.poll_message_set("No original take is kept: it is kept by the first Refine Twist that changes keys")
-        return False
-    return True
+    return checks.poll(cls, checks.original_problem(context))
 
 
 class ANIM_OT_twist_compare_original(bpy.types.Operator):

@@ -15,12 +15,13 @@ import numpy as np
 from .core import quaternion as Q
 from .core.chains import Chain
 from .core.engine import ChainGeometry
+from .errors import TwistError
 
 _MIN_LENGTH = 1e-6
 """Bone heads closer than this (armature units) count as coinciding."""
 
 
-class RigError(ValueError):
+class RigError(TwistError):
     """The armature cannot provide the geometry a chain needs."""
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from . import rig
+from . import checks, rig
 from .core.chains import BoneRecord, Chain, ChainDetection, detect_chains
 
 
@@ -44,7 +44,7 @@ def chains_for_object(obj: bpy.types.Object) -> list[Chain]:
 
     Safe in `draw()`: automatic detection is computed, never written.
     """
-    if obj is None or obj.type != "ARMATURE":
+    if not checks.is_armature(obj):
         return []
     armature = obj.data
     if armature.twist_refiner_chains.initialized:

@@ -343,7 +343,7 @@ def test_chains_over_a_rotating_bone_between_are_skipped(twisted) -> None:
     _expect_error(obj, "Every chain spans a rotating bone between parent and child")
     assert_same(before, snapshot(obj))
     rig_chains.fill(obj.data, [Chain("LeftArm", "LeftHand"), ARM])
-    summary = refine.refine_object(obj, settings=engine.RefineSettings())
+    summary = refine.refine_object(obj, scene=bpy.context.scene, settings=engine.RefineSettings())
     assert 'Skipped chain LeftArm > LeftHand: "LeftForeArm" between them rotates' in summary.warnings
     assert [iv.bone for ivs in summary.intervals.values() for iv in ivs] == ["LeftArm"]
 

@@ -43,7 +43,7 @@ def test_panels_register_in_the_three_editors(addon) -> None:
 
 
 def test_threshold_hint_and_blocking_reasons(clean_file) -> None:
-    from twist_refiner import panels
+    from twist_refiner import checks, panels
 
     scene = clean_file
     scene.render.fps, scene.render.fps_base = 120, 1.0
@@ -53,13 +53,13 @@ def test_threshold_hint_and_blocking_reasons(clean_file) -> None:
     assert panels.threshold_hint(scene) == "= 4° per frame at 30 fps"
     scene.twist_refiner.max_interval = 2.0
     assert panels.interval_hint(scene) == "= 60 frames at 30 fps"
-    assert panels.blocking_reason(bpy.context) == "Select an armature"
+    assert checks.run_problem(bpy.context) == "Select an armature"
     arm = bpy.data.objects.new("Rig", bpy.data.armatures.new("Rig"))
     scene.collection.objects.link(arm)
     with bpy.context.temp_override(active_object=arm, object=arm):
-        assert panels.blocking_reason(bpy.context) == '"Rig" has no animation data or no action assigned'
+        assert checks.run_problem(bpy.context) == '"Rig" has no animation data or no action assigned'
         arm.animation_data_create().action = bpy.data.actions.new("Act")
-        assert panels.blocking_reason(bpy.context).startswith("No joint chains")
+        assert checks.run_problem(bpy.context).startswith("No joint chains")
 
 
 @pytest.fixture

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import bpy
 import numpy as np
 
-from .. import action_data, anim_io, refine
+from .. import action_data, anim_io, checks, refine
 from ..core import bvh as core_bvh
 from ..core import quaternion as Q
 from .files import FileError, Item
@@ -132,7 +132,7 @@ def armatures() -> list[bpy.types.Object]:
     seen = set()
     out = []
     for obj in sorted(bpy.data.objects, key=lambda o: o.name):
-        if obj.type != "ARMATURE":
+        if not checks.is_armature(obj):
             continue
         action, _slot = anim_io.assigned_action(obj)
         if action is None or action.name in seen:

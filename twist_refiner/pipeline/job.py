@@ -11,8 +11,11 @@ import time
 import traceback
 from pathlib import Path
 
+import bpy
+
 from .. import action_data, anim_io, refine, rig_chains
 from ..core import bvh as core_bvh
+from ..errors import TwistError
 from . import formats
 from .arguments import Options
 from .files import FileError, Item, temp_output
@@ -105,9 +108,14 @@ def _refine_armatures(
             before = formats.read_rotations(obj, formats.bvh_joint_bones(obj, clip))
         try:
             summary = refine.refine_object(
-                obj, settings=options.settings, chains=chains, frame_range="ACTION", detect_only=options.detect_only
+                obj,
+                scene=_scene_of(obj),
+                settings=options.settings,
+                chains=chains,
+                frame_range="ACTION",
+                detect_only=options.detect_only,
             )
-        except refine.RefineError as exc:
+        except TwistError as exc:
             if len(armatures) == 1:
                 raise FileError(f'"{obj.name}": {exc}') from None
             entry.skipped = str(exc)
@@ -123,6 +131,14 @@ def _refine_armatures(
         reasons = "; ".join(f'"{e.object}": {e.skipped}' for e in record.armatures)
         raise FileError(f"no armature could be refined ({reasons})")
     return refined, before
+
+
+def _scene_of(obj: bpy.types.Object) -> bpy.types.Scene:
+    """The loaded file's scene, or the armature's own if it is not in that one (its frame rate)."""
+    scene = bpy.context.scene
+    if obj.name not in scene.objects and obj.users_scene:
+        scene = obj.users_scene[0]
+    return scene
 
 
 def _frame_count(clip: core_bvh.BVH | None, action) -> int:

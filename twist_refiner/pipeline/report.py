@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from ..core.chains import Chain
+from ..text import plural
 
 TOOL = "twist_refiner batch"
 STATUSES = ("ok", "error", "skipped")
@@ -215,11 +216,6 @@ def progress_line(done: int, total: int, record: FileRecord) -> str:
     if record.output is None:
         what += " (detect only)"
     return f"[{done}/{total}] {name}: {what} ({record.seconds.total:.1f} s)"
-
-
-def plural(n: int, word: str) -> str:
-    """ "1 interval", "2 intervals"."""
-    return f"{n} {word}" + ("" if n == 1 else "s")
 
 
 def summarize(records: list[FileRecord], wall: float) -> dict:
