@@ -311,7 +311,7 @@ def _skips_the_bad_chain(obj, chains: list[Chain], warning: str) -> None:
     rig_chains.fill(obj.data, bad)
     _expect_error(obj, "None of the chains .* can be refined: " + warning)
     rig_chains.fill(obj.data, chains)
-    summary = refine.refine_object(obj, settings=engine.RefineSettings())
+    summary = refine.refine_object(obj, scene=bpy.context.scene, settings=engine.RefineSettings())
     assert any(re.fullmatch(warning, w) for w in summary.warnings), summary.warnings
     assert summary.bones_changed == ["LeftArm", "LeftForeArm"]
 
