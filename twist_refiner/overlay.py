@@ -16,7 +16,7 @@ import numpy as np
 from bpy.app.handlers import persistent
 from gpu_extras.batch import batch_for_shader
 
-from . import action_data, anim_io, original, rig
+from . import action_data, anim_io, checks, original, refine, rig
 from .core import engine, outcome, twist_plot
 from .core.blend import Span, weights
 
@@ -49,10 +49,8 @@ def status_color(status: str, active: bool) -> tuple[float, float, float, float]
 
 
 def _results(context) -> bpy.types.Action | None:
-    obj = context.active_object
-    if obj is None or obj.type != "ARMATURE":
-        return None
-    return original.results_action(obj)
+    obj = checks.active_armature(context)
+    return original.results_action(obj) if obj is not None else None
 
 
 def shade_rects(context) -> list[tuple[float, float, tuple]]:
@@ -117,7 +115,7 @@ def _preview(obj, channels, chain, geometry, row, scene) -> twist_plot.Series | 
         return None
     frames = parent.frames
     settings = scene.twist_refiner
-    fps = scene.render.fps / scene.render.fps_base / float(np.median(np.diff(frames)))
+    fps = refine.scene_fps(scene) / float(np.median(np.diff(frames)))
     rows = np.flatnonzero((frames >= row.frame_start) & (frames <= row.frame_end))
     if not rows.size:
         return None

@@ -178,6 +178,7 @@ def test_file_record_json_round_trip_and_keys():
 def test_interval_record_rounds_values_from_any_interval():
     class Stored:
         bone, child, frame_start, frame_end, peak, confidence, corrected = "A", "B", 3, 4, -12.34567, 0.5, 1
+        status, reason = "TOO_LONG", "the offset lasts longer than Longest Interval"
 
     assert report.IntervalRecord.from_interval(Stored()).to_json() == {
         "bone": "A",
@@ -187,6 +188,8 @@ def test_interval_record_rounds_values_from_any_interval():
         "peak": -12.346,
         "confidence": 0.5,
         "corrected": True,
+        "status": "too_long",
+        "reason": "the offset lasts longer than Longest Interval",
     }
 
 

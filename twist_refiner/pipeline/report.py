@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 from ..core.chains import Chain
 from ..text import plural
@@ -29,21 +29,11 @@ def chain_from_json(data: dict) -> Chain:
     return Chain(data["parent"], data["child"], data.get("grandchild") or None)
 
 
-class _Interval(Protocol):
-    """What an interval entry is made from (`results.FrameInterval`, or the stored results)."""
-
-    bone: str
-    child: str
-    frame_start: int
-    frame_end: int
-    peak: float
-    confidence: float
-    corrected: bool
-
-
 @dataclass(frozen=True)
 class IntervalRecord:
-    """One flagged interval of a chain, in scene frames (inclusive); peak in degrees."""
+    """One flagged interval of a chain, in scene frames (inclusive); peak in degrees.
+
+    `status` is a key of `core.outcome.STATUS_LABELS` (what was done with it), `reason` why."""
 
     bone: str
     child: str
@@ -52,9 +42,12 @@ class IntervalRecord:
     peak: float
     confidence: float
     corrected: bool
+    status: str = ""
+    reason: str = ""
 
     @classmethod
-    def from_interval(cls, iv: _Interval) -> IntervalRecord:
+    def from_interval(cls, iv: Any) -> IntervalRecord:
+        """From a `results.FrameInterval` (or anything with its fields; status in any case)."""
         return cls(
             iv.bone,
             iv.child,
@@ -63,6 +56,8 @@ class IntervalRecord:
             round(float(iv.peak), 3),
             round(float(iv.confidence), 3),
             bool(iv.corrected),
+            str(iv.status).lower(),
+            iv.reason,
         )
 
     def to_json(self) -> dict:
