@@ -109,8 +109,9 @@ def main(argv=None) -> int:
     frames = sum(next(iter(c.rotations.values())).shape[0] for c in clips)
     chain_frames = sum(len(c.chains) * next(iter(c.rotations.values())).shape[0] for c in clips)
     print(
-        f"\nCore throughput (refine_chains on the {len(clips)} clean clips, {frames} frames, {chain_frames} chain-frames, "
-        "one core, best of 3): " + ", ".join(f"{e} {v / 1e6:.2f} M chain-frames/s" for e, v in speeds.items())
+        f"\nCore throughput (refine_chains on the {len(clips)} clean clips, {frames} frames, "
+        f"{chain_frames} chain-frames, one core, best of 3): "
+        + ", ".join(f"{e} {v / 1e6:.2f} M chain-frames/s" for e, v in speeds.items())
     )
     print(f"finished in {elapsed:.1f} s")
     return 0

@@ -620,3 +620,43 @@ def test_detection_is_fast_on_a_big_rig() -> None:
     found = detect_chains(bones + extra)
     assert len(found) == 10
     assert time.perf_counter() - start < 0.25
+
+
+def test_hinge_chains_cross_the_elbow_and_knee() -> None:
+    found = detect_chains(records(humanoid_bones(CMU)))
+    assert [c.label for c in found.hinges] == [
+        "LeftArm > LeftForeArm > LeftHand",
+        "LeftUpLeg > LeftLeg > LeftFoot",
+        "RightArm > RightForeArm > RightHand",
+        "RightUpLeg > RightLeg > RightFoot",
+    ]
+    assert all(c.form == "hinge" for c in found.hinges) and all(c.form == "direct" for c in found.chains)
+    order = [c.label for c in found.with_hinges()]
+    # Each hinge chain comes after the parent-child chain of its parent, before the chain below it.
+    assert order.index("LeftArm > LeftForeArm > LeftHand") == order.index("LeftArm > LeftForeArm") + 1
+    assert order.index("LeftForeArm > LeftHand") > order.index("LeftArm > LeftForeArm > LeftHand")
+    assert found.warnings == []
+
+
+def test_hinge_chains_carry_the_twist_helpers_between() -> None:
+    spec = FAMILIES["rigify_def"]
+    found = detect_chains(records(humanoid_bones(spec)))
+    arm = next(c for c in found.hinges if c.parent == "DEF-upper_arm.L")
+    assert arm.child == "DEF-hand.L" and "DEF-forearm.L" in arm.middle
+    assert arm.middle[-1].startswith("DEF-forearm") and arm.middle[0].startswith("DEF-upper_arm")  # root-first
+    assert len(found.hinges) == 4
+
+
+def test_hinge_chains_from_the_hierarchy() -> None:
+    cmu = records(humanoid_bones(CMU))
+    anonymous = {name: f"bone{i}" for i, (name, _, _) in enumerate(cmu)}
+    found = detect_chains([(anonymous[n], anonymous.get(p) if p else None, h) for n, p, h in cmu])
+    assert found.method == "hierarchy"
+    assert len(found.hinges) == 4 and all(len(c.middle) == 1 for c in found.hinges)
+
+
+def test_a_limb_found_on_one_side_only_is_warned_about() -> None:
+    bones = [b for b in records(humanoid_bones(CMU)) if not b[0].startswith(("RightForeArm", "RightHand"))]
+    found = detect_chains(bones)
+    assert any("LeftForeArm > LeftHand" in w and "right" in w for w in found.warnings)
+    assert found.warnings[0] in found.message

@@ -261,3 +261,85 @@ def test_refine_chains_runs_root_first_and_keeps_other_bones():
     assert metrics.error_degrees(new["Arm"], arm).max() < 1.0
     assert new["Head"] is rotations["Head"]
     assert [iv.first for iv in results[chains[1]].intervals if iv.corrected] == [100]
+
+
+def hinge_limb(seconds: float, fps: float, seed: int = 0):
+    """Upper arm, an elbow that only bends (no twist about the chain axis) and a hand that turns."""
+    parent, middle = limb_motion(seconds, fps, seed)
+    rng = np.random.default_rng(seed + 100)
+    n = len(parent)
+    hand = Q.multiply(
+        Q.from_axis_angle([0.0, 0.0, 1.0], synthetic.smooth_noise(n, fps, rng, 30.0)),
+        Q.from_axis_angle(AXIS, synthetic.smooth_noise(n, fps, rng, 40.0)),
+    )
+    return parent, middle, hand
+
+
+HINGE = engine.ChainGeometry(
+    AXIS,
+    Q.from_axis_angle([1.0, 0.0, 0.0], np.radians(15.0)),
+    np.array([0.0, 1.0, 0.0]),
+    (Q.from_axis_angle(AXIS, np.radians(10.0)),),  # rolled at rest; the elbow still bends about an axis ⊥ a
+)
+
+
+def hand_global(parent, middle, child, geometry=HINGE):
+    """The child's orientation in the parent's rest frame, through the middle bone."""
+    (rest,) = geometry.middle_rest
+    mid = Q.multiply(Q.multiply(parent, rest), middle)
+    return Q.multiply(Q.multiply(mid, Q.multiply(Q.conjugate(rest), geometry.child_rest)), child)
+
+
+@settings(max_examples=50)
+@given(
+    st.lists(unit, min_size=4, max_size=4),
+    st.lists(unit, min_size=4, max_size=4),
+    st.lists(unit, min_size=4, max_size=4),
+    unit,
+    unit,
+    st.lists(st.floats(-4, 4), min_size=4, max_size=4),
+)
+def test_add_twist_across_a_hinge_keeps_the_child_global_orientation(ps, ms, cs, mid_rest, child_rest, offsets):
+    geom = engine.ChainGeometry(AXIS, Q.normalize(np.array(child_rest)), AXIS, (Q.normalize(np.array(mid_rest)),))
+    p, m, c = (Q.normalize(np.array(x)) for x in (ps, ms, cs))
+    p2, c2 = engine.add_twist(p, c, geom, np.array(offsets), [m])
+    err = np.degrees(Q.angle_between(hand_global(p2, m, c2, geom), hand_global(p, m, c, geom)))
+    assert err.max() < 1e-6
+    np.testing.assert_allclose(
+        np.abs(Q.wrap(Q.twist_angle(Q.multiply(Q.conjugate(p), p2), AXIS) - offsets)), 0, atol=1e-9
+    )
+
+
+@pytest.mark.parametrize("fps", [30.0, 120.0])
+def test_an_error_across_a_hinge_is_removed_with_the_middle_untouched(fps):
+    parent, middle, hand = hinge_limb(4.0, fps, seed=3)
+    offset = np.zeros(len(parent))
+    first, last = int(fps), int(fps * 1.1)
+    offset[first : last + 1] = np.radians(75.0)
+    bad_p, bad_c = engine.add_twist(parent, hand, HINGE, offset, [middle])
+    # A parent-child chain sees the parent twist alone: across the hinge nothing counter-rotates.
+    direct = engine.refine_chain(bad_p, middle, GEOMETRY, fps=fps)
+    assert not [iv for iv in direct.intervals if iv.corrected]
+    result = engine.refine_chain(bad_p, bad_c, HINGE, fps=fps, middle=[middle])
+    assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(first, last)]
+    assert metrics.error_degrees(result.parent, parent).max() < 1.0
+    assert metrics.error_degrees(result.child, hand).max() < 1.0
+    err = np.degrees(
+        Q.angle_between(hand_global(result.parent, middle, result.child), hand_global(bad_p, middle, bad_c))
+    )
+    assert err.max() < 1e-6
+
+
+def test_a_chain_whose_middle_bone_twists_is_left_alone():
+    parent, middle, hand = hinge_limb(3.0, 120.0, seed=4)
+    n = len(parent)
+    (rest,) = HINGE.middle_rest
+    axis_in_middle = Q.rotate(Q.conjugate(rest), AXIS)
+    twisting = Q.multiply(middle, Q.from_axis_angle(axis_in_middle, np.radians(20.0) * np.ones(n)))
+    chain = Chain("Arm", "Hand", middle=("ForeArm",))
+    rotations = {"Arm": parent, "ForeArm": twisting, "Hand": hand}
+    new, results = engine.refine_chains(rotations, [chain], {chain: HINGE}, fps=120.0)
+    assert "not a hinge" in results[chain].skipped and "ForeArm" in results[chain].skipped
+    assert new["Arm"] is rotations["Arm"] and results[chain].intervals == []
+    with pytest.raises(ValueError, match="middle bone"):
+        engine.refine_chains(rotations, [Chain("Arm", "Hand")], {Chain("Arm", "Hand"): HINGE}, fps=120.0)

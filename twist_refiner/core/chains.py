@@ -14,8 +14,13 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
+
+FORMS = ("direct", "hinge")
+"""`direct`: the child hangs from the parent. `hinge`: the child is the nearest bone below
+a hinge (elbow, knee) that can take the counter-twist; the hinge bones are carried along."""
 
 
 @dataclass(frozen=True)
@@ -23,12 +28,30 @@ class Chain:
     """A twist chain: the parent's twist is checked against the child's.
 
     grandchild is only needed by the `paper` estimator; None means "use the child's
-    own bone axis".
+    own bone axis". middle: the bones between parent and child, root-first, for a chain
+    across a hinge (upper arm > forearm > hand): they do not twist about the chain axis,
+    are carried along and are never changed; the child takes the counter-twist.
     """
 
     parent: str
     child: str
     grandchild: str | None = None
+    middle: tuple[str, ...] = ()
+
+    @property
+    def form(self) -> str:
+        """'hinge' for a chain across middle bones, else 'direct'."""
+        return "hinge" if self.middle else "direct"
+
+    @property
+    def bones(self) -> tuple[str, ...]:
+        """Parent, middle bones and child, root-first."""
+        return (self.parent, *self.middle, self.child)
+
+    @property
+    def label(self) -> str:
+        """'RightArm > RightForeArm > RightHand': how the UI and reports name the chain."""
+        return " > ".join(self.bones)
 
 
 @dataclass(frozen=True)
@@ -41,6 +64,16 @@ class ChainDetection:
     chains: list[Chain] = field(default_factory=list)
     method: str = "none"
     message: str = ""
+    hinges: list[Chain] = field(default_factory=list)
+    """Chains across the elbow and knee (upper arm > forearm > hand, thigh > shin > foot)
+    the rig allows; whether the data make them hinges is the engine's call
+    (`engine.hinge_problem`). `with_hinges` puts them in processing order."""
+    warnings: list[str] = field(default_factory=list)
+    """Sentences about what looks wrong, such as a limb found on one side only."""
+
+    def with_hinges(self) -> list[Chain]:
+        """The chains with each hinge chain after the chain of the same parent, root-first."""
+        return with_hinges(self.chains, self.hinges)
 
     def __iter__(self):
         return iter(self.chains)
@@ -50,6 +83,19 @@ class ChainDetection:
 
     def __getitem__(self, i: int) -> Chain:
         return self.chains[i]
+
+
+def with_hinges(chains: list[Chain], hinges: list[Chain]) -> list[Chain]:
+    """`chains` with each hinge chain placed after the chain that has its parent (else at the end).
+
+    Processing order matters: a direct chain corrects an error whose counter-twist is in
+    the bone below the parent before the hinge chain looks across that bone.
+    """
+    out = list(chains)
+    for hinge in hinges:
+        at = max((k + 1 for k, c in enumerate(out) if c.parent == hinge.parent), default=len(out))
+        out.insert(at, hinge)
+    return out
 
 
 BoneRecord = tuple[str, "str | None", Sequence[float]]
@@ -179,14 +225,46 @@ class _Skeleton:
                 return True
         return False
 
+    def between(self, ancestor: int, i: int) -> tuple[str, ...]:
+        """Names of the bones strictly between `ancestor` and its descendant `i`, root-first."""
+        names = []
+        i = self.parent[i]
+        while i is not None and i != ancestor:
+            names.append(self.names[i])
+            i = self.parent[i]
+        return tuple(names[::-1])
+
+    def chain(self, parent: int, child: int, grand: int | None, hinge: bool = False) -> Chain:
+        """The Chain of these bone indices; a hinge chain carries the bones between parent and child."""
+        return Chain(
+            self.names[parent],
+            self.names[child],
+            self.names[grand] if grand is not None else None,
+            self.between(parent, child) if hinge else (),
+        )
+
     def distinct(self, a: int, b: int) -> bool:
         """The two heads are apart, so the twist axis between them is defined."""
         return float(np.linalg.norm(self.heads[b] - self.heads[a])) > 1e-4 * max(self.size, 1e-9)
 
 
-def _chains_from_roles(skel: _Skeleton, roles: dict[tuple[str, str], list[int]], ranks: dict[int, int]) -> list[Chain]:
+class _LimbChain(NamedTuple):
+    """A found chain with the side and the role of its parent, for the mirror check."""
+
+    chain: Chain
+    side: str
+    role: str
+
+
+_HINGES = (("upper_arm", "forearm", "hand"), ("thigh", "shin", "foot"))
+"""Parent, hinge and child roles of the chains across the elbow and the knee."""
+
+
+def _chains_from_roles(
+    skel: _Skeleton, roles: dict[tuple[str, str], list[int]], ranks: dict[int, int]
+) -> list[_LimbChain]:
     """Resolve each role's bone per side, root-first, and link roles that descend from each other."""
-    chains: list[Chain] = []
+    chains: list[_LimbChain] = []
     for side in SIDES:
         for limb_roles, targets in ((ARM_ROLES, _ARM_TARGETS), (LEG_ROLES, _LEG_TARGETS)):
             picked: dict[str, int] = {}
@@ -217,13 +295,30 @@ def _chains_from_roles(skel: _Skeleton, roles: dict[tuple[str, str], list[int]],
                 grand = picked.get(limb_roles[k + 2]) if k + 2 < len(limb_roles) else None
                 if grand is not None and not skel.is_descendant(grand, child):
                     grand = None
-                chains.append(
-                    Chain(skel.names[picked[role]], skel.names[child], skel.names[grand] if grand is not None else None)
-                )
+                chains.append(_LimbChain(skel.chain(picked[role], child, grand), side, role))
+            chains += _hinge_chains(skel, picked, limb_roles, side)
     return chains
 
 
-def _detect_by_names(skel: _Skeleton) -> list[Chain]:
+def _hinge_chains(skel: _Skeleton, picked: dict[str, int], limb_roles: tuple[str, ...], side: str) -> list[_LimbChain]:
+    """The chain across the limb's hinge, where the rig has parent, hinge and child in line."""
+    out = []
+    for upper, hinge, lower in _HINGES:
+        if not {upper, hinge, lower} <= picked.keys() or upper not in limb_roles:
+            continue
+        if not (skel.is_descendant(picked[hinge], picked[upper]) and skel.is_descendant(picked[lower], picked[hinge])):
+            continue
+        if not skel.distinct(picked[upper], picked[hinge]):
+            continue
+        after = limb_roles.index(lower) + 1
+        grand = picked.get(limb_roles[after]) if after < len(limb_roles) else None
+        if grand is not None and not skel.is_descendant(grand, picked[lower]):
+            grand = None
+        out.append(_LimbChain(skel.chain(picked[upper], picked[lower], grand, hinge=True), side, f"{upper} hinge"))
+    return out
+
+
+def _detect_by_names(skel: _Skeleton) -> list[_LimbChain]:
     """The chains of the name family (namespace, Rigify layer) that explains the most chains."""
     families: dict[tuple[str, str], dict[tuple[str, str], list[int]]] = {}
     ranks: dict[int, int] = {}
@@ -235,11 +330,11 @@ def _detect_by_names(skel: _Skeleton) -> list[Chain]:
         if parsed.role == "finger":
             ranks[i] = parsed.finger_rank
     preference = {"": 0, "DEF": 1, "ORG": 2}
-    best: list[Chain] = []
+    best: list[_LimbChain] = []
     best_key: tuple[int, int] | None = None
     for family, roles in families.items():
         chains = _chains_from_roles(skel, roles, ranks)
-        key = (-len(chains), preference.get(family[1], 3))
+        key = (-sum(1 for c in chains if not c.chain.middle), preference.get(family[1], 3))
         if chains and (best_key is None or key < best_key):
             best, best_key = chains, key
     return best
@@ -296,7 +391,7 @@ def _limb_paths(skel: _Skeleton, kids: list[list[int]]) -> list[list[int]]:
     return paths
 
 
-def _detect_by_hierarchy(skel: _Skeleton) -> list[Chain]:
+def _detect_by_hierarchy(skel: _Skeleton) -> list[_LimbChain]:
     """Mirrored limbs off the spine, arms above the root and legs below.
 
     Blender's armature space has Z up and the character's left at +X, but a rig imported
@@ -312,7 +407,7 @@ def _detect_by_hierarchy(skel: _Skeleton) -> list[Chain]:
         return []
     root = max(roots, key=lambda r: skel.subtree[r])
     paths = _limb_paths(skel, kids)
-    best: list[Chain] = []
+    best: list[_LimbChain] = []
     for lateral in (0, 1, 2):
         up = max((a for a in (2, 1, 0) if a != lateral), key=lambda a: skel.extent[a])
         upward = 1.0 if up == 2 else (1.0 if np.mean(skel.heads[:, up]) >= skel.heads[root, up] else -1.0)
@@ -324,7 +419,7 @@ def _detect_by_hierarchy(skel: _Skeleton) -> list[Chain]:
 
 def _mirrored_limbs(
     skel: _Skeleton, kids: list[list[int]], paths: list[list[int]], root: int, lateral: int, up: int, upward: float
-) -> list[Chain]:
+) -> list[_LimbChain]:
     """The limb chains among `paths` when the limbs mirror across axis `lateral` and `up` * `upward` points up."""
     height = float(skel.extent[up])
     if height <= 0.0:
@@ -341,7 +436,7 @@ def _mirrored_limbs(
         if pair[upper] < _MIN_LIMB * height or abs(heads[-1, lateral]) < tol:
             continue
         limbs.append((path, upper))
-    found: list[tuple[tuple[int, int, str], list[Chain]]] = []
+    found: list[tuple[tuple[int, int, str], list[_LimbChain]]] = []
     for path, upper in limbs:
         end = skel.heads[path[-1]]
         mirrored = [p for p, _ in limbs if p is not path and np.all(np.abs(skel.heads[p[-1]] * mirror - end) < tol)]
@@ -350,6 +445,7 @@ def _mirrored_limbs(
         side = 0 if end[lateral] > 0 else 1
         is_arm = upward * (float(np.mean(skel.heads[path, up])) - skel.heads[root, up]) > 0.0
         first = upper - 1 if is_arm and upper >= 1 else upper
+        limb, side_name = ("arm" if is_arm else "leg"), SIDES[side]
         limb_chains = []
         for k in range(first, min(upper + 2, len(path) - 1)):
             parent, child = path[k], path[k + 1]
@@ -358,11 +454,39 @@ def _mirrored_limbs(
             else:
                 grand = max(kids[child], key=lambda c: skel.subtree[c]) if kids[child] else None
             if skel.distinct(parent, child):
-                limb_chains.append(
-                    Chain(skel.names[parent], skel.names[child], skel.names[grand] if grand is not None else None)
-                )
+                limb_chains.append(_LimbChain(skel.chain(parent, child, grand), side_name, f"{limb} {k - upper}"))
+            if k == upper and k + 2 < len(path) and skel.distinct(parent, child):
+                grand = path[k + 3] if k + 3 < len(path) else None
+                hinge = skel.chain(parent, path[k + 2], grand, hinge=True)
+                limb_chains.append(_LimbChain(hinge, side_name, f"{limb} hinge"))
         found.append(((side, 0 if is_arm else 1, skel.names[path[0]]), limb_chains))
     return [chain for _key, limb_chains in sorted(found, key=lambda f: f[0]) for chain in limb_chains]
+
+
+def _mirror_warnings(found: list[_LimbChain]) -> list[str]:
+    """A sentence for each chain whose mirror image on the other side was not found."""
+    roles = {side: {f.role for f in found if f.side == side} for side in SIDES}
+    other = {"L": "R", "R": "L"}
+    words = {"L": "left", "R": "right"}
+    lonely = [f for f in found if f.role not in roles[other[f.side]]]
+    return [
+        f"Chain {f.chain.label} was found on the {words[f.side]} side but its mirror on the "
+        f"{words[other[f.side]]} side was not: check the {words[other[f.side]]} limb's bone names "
+        "or add the chain by hand."
+        for f in lonely
+    ]
+
+
+def _detection(found: list[_LimbChain], method: str, message: str) -> ChainDetection:
+    chains = [f.chain for f in found if not f.chain.middle]
+    warnings = _mirror_warnings(found)
+    return ChainDetection(
+        chains,
+        method,
+        " ".join([message.format(n=len(chains)), *warnings]),
+        [f.chain for f in found if f.chain.middle],
+        warnings,
+    )
 
 
 def detect_chains(bones: Sequence[BoneRecord]) -> ChainDetection:
@@ -370,15 +494,13 @@ def detect_chains(bones: Sequence[BoneRecord]) -> ChainDetection:
     if not bones:
         return ChainDetection([], "none", "The armature has no bones.")
     skel = _Skeleton(bones)
-    chains = _detect_by_names(skel)
-    if chains:
-        return ChainDetection(chains, "names", f"Found {len(chains)} chains from the bone names.")
-    chains = _detect_by_hierarchy(skel)
-    if chains:
-        return ChainDetection(
-            chains,
-            "hierarchy",
-            f"Found {len(chains)} chains from the bone hierarchy (the names are not a known rig's).",
+    found = _detect_by_names(skel)
+    if found:
+        return _detection(found, "names", "Found {n} chains from the bone names.")
+    found = _detect_by_hierarchy(skel)
+    if found:
+        return _detection(
+            found, "hierarchy", "Found {n} chains from the bone hierarchy (the names are not a known rig's)."
         )
     return ChainDetection(
         [],

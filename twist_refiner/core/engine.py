@@ -10,7 +10,9 @@ Nothing here knows about Blender or file formats.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -27,20 +29,27 @@ DEFAULT_THRESHOLD = 120.0
 DEFAULT_MAX_INTERVAL = 2.0
 """Seconds: a twist offset that does not return within this is not corrected."""
 
+DEFAULT_MIN_CONFIDENCE = 0.5
+"""Intervals whose confidence is below this are flagged for review but not corrected."""
+
 
 @dataclass(frozen=True)
 class ChainGeometry:
-    """Rest geometry of a parent-child(-grandchild) chain.
+    """Rest geometry of a chain: parent, carried middle bones (hinges), child, grandchild.
 
-    axis: unit twist axis in the parent's rest frame (direction to the child's head).
+    axis: unit twist axis in the parent's rest frame (direction to the head of the next
+        bone down: the child, or the first middle bone).
     child_rest: quaternion of the child's rest orientation in the parent's rest frame.
     grandchild_dir: unit child-to-grandchild vector in the child's frame (used by the
         `paper` estimator only).
+    middle_rest: rest orientation (quaternion, in the parent's rest frame) of each middle
+        bone of a chain across a hinge, root-first; empty for a parent-child chain.
     """
 
     axis: np.ndarray
     child_rest: np.ndarray = field(default_factory=lambda: Q.identity())
     grandchild_dir: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
+    middle_rest: tuple[np.ndarray, ...] = ()
 
     @property
     def axis_in_child(self) -> np.ndarray:
@@ -48,13 +57,34 @@ class ChainGeometry:
         return Q.rotate(Q.conjugate(self.child_rest), self.axis)
 
 
+def carried(geometry: ChainGeometry, middle: Sequence[np.ndarray]) -> np.ndarray | None:
+    """The middle bones' rotation Y (T, 4) as the child's frame sees it; None without middle bones.
+
+    With R_k the k-th middle bone's rest in the parent's frame and R_C the child's, the
+    child's orientation in the parent's frame is R_C ⊗ Y ⊗ q_C, where
+    Y = R_C* ⊗ (R_1 ⊗ q_1 ⊗ R_1*) ⊗ ... ⊗ (R_k ⊗ q_k ⊗ R_k*) ⊗ R_C. So Y ⊗ q_C is the child's
+    composite local rotation across the hinge, as if it hung from the parent directly: it is
+    what both estimators read, and at the middle bones' rest pose it is q_C itself.
+    """
+    if not middle:
+        return None
+    if len(middle) != len(geometry.middle_rest):
+        raise ValueError(f"the chain has {len(geometry.middle_rest)} middle bone(s) in its geometry, got {len(middle)}")
+    total = None
+    for rest, q in zip(geometry.middle_rest, middle, strict=True):
+        term = Q.multiply(Q.multiply(rest, q), Q.conjugate(rest))
+        total = term if total is None else Q.multiply(total, term)
+    return Q.multiply(Q.multiply(Q.conjugate(geometry.child_rest), total), geometry.child_rest)
+
+
 @dataclass(frozen=True)
 class RefineSettings:
-    """What the user chooses: threshold (°/s), estimator, longest interval (s)."""
+    """What the user chooses: threshold (°/s), estimator, longest interval (s), confidence floor (0-1)."""
 
     threshold: float = DEFAULT_THRESHOLD
     estimator: str = "kinematic"
     max_interval: float = DEFAULT_MAX_INTERVAL
+    min_confidence: float = DEFAULT_MIN_CONFIDENCE
 
 
 @dataclass(frozen=True)
@@ -74,30 +104,50 @@ class Interval:
 
 @dataclass
 class ChainResult:
-    """Corrected rotations, the per-sample offset removed (degrees) and the intervals."""
+    """Corrected rotations, the per-sample offset removed (degrees) and the intervals.
+
+    skipped: why the chain was left alone (its middle bones are not hinges in this
+    clip), or "" when it was refined. Middle bones are never changed.
+    """
 
     parent: np.ndarray
     child: np.ndarray
     offset: np.ndarray
     intervals: list[Interval]
+    skipped: str = ""
 
 
-def add_twist(parent: np.ndarray, child: np.ndarray, geometry: ChainGeometry, offset: np.ndarray):
+def add_twist(
+    parent: np.ndarray,
+    child: np.ndarray,
+    geometry: ChainGeometry,
+    offset: np.ndarray,
+    middle: Sequence[np.ndarray] = (),
+    *,
+    carry: np.ndarray | None = None,
+):
     """Twist the parent by `offset` (radians, per sample) about the chain axis, compensating the child.
 
     q'_P = q_P ⊗ rot(a, δ) and q'_C = rot(Rrel⁻¹·a, −δ) ⊗ q_C (Eq. 14-15), so the child's
-    global orientation is unchanged. Samples whose offset is exactly 0 are returned bit
-    for bit; with no offset at all, the inputs themselves are returned, not copies. The
-    same function injects synthetic errors and removes detected ones.
+    global orientation is unchanged. Across a hinge the middle bones' local rotations
+    stay as they are and the child takes the counter-twist through them,
+    q'_C = Y* ⊗ rot(Rrel⁻¹·a, −δ) ⊗ Y ⊗ q_C (Y from `carried`; pass `middle`, or `carry`
+    when it is known already). Samples whose offset is exactly 0 are returned bit for
+    bit; with no offset at all, the inputs themselves are returned, not copies. The same
+    function injects synthetic errors and removes detected ones.
     """
     offset = np.asarray(offset, dtype=float)
     rows = np.flatnonzero(offset != 0.0)
     if not rows.size:
         return np.asarray(parent, dtype=float), np.asarray(child, dtype=float)
+    if carry is None:
+        carry = carried(geometry, middle)
     new_parent = np.array(parent, dtype=float, copy=True)
     new_child = np.array(child, dtype=float, copy=True)
     turn = Q.from_axis_angle(geometry.axis, offset[rows])
     counter = Q.from_axis_angle(geometry.axis_in_child, -offset[rows])
+    if carry is not None:
+        counter = Q.multiply(Q.multiply(Q.conjugate(carry[rows]), counter), carry[rows])
     new_parent[rows] = Q.multiply(new_parent[rows], turn)
     new_child[rows] = Q.multiply(counter, new_child[rows])
     return new_parent, new_child
@@ -218,7 +268,7 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
     starts = np.flatnonzero(edges == 1)
     ends = np.flatnonzero(edges == -1) - 1
-    return list(zip(starts.tolist(), ends.tolist()))
+    return list(zip(starts.tolist(), ends.tolist(), strict=True))
 
 
 BLOCK_SAMPLES = 16_384
@@ -239,6 +289,22 @@ PARTNER_PURITY = 0.55
 """A step this pure (but below PURITY) may still close an interval a clear jump opened:
 natural motion coinciding with the error's onset or return lowers its purity."""
 
+LOCAL_FACTOR = 3.0
+"""A jump must exceed this many robust standard deviations of the steps around it (`_stands_out`)."""
+
+RAMP = 0.085
+"""Seconds an error's onset or return may ramp over and still count as one step of the offset
+(10 frames at 120 fps; 3 at 30 fps)."""
+
+RAMP_RATIO = 3.0
+"""Neighbouring steps of one ramp differ in size by at most this factor."""
+
+LOCAL_WINDOW = 0.1
+"""Seconds on each side of a jump over which its local noise is measured (at least 4 steps)."""
+
+PAIRING_PASSES = (np.radians(60.0), np.radians(20.0), 0.0)
+"""Smallest jump (radians) each pairing pass takes, largest first (`_paired_groups`)."""
+
 CLOSE_SHARE = 0.25
 """A jump that brings the offset back to within this share of its level closes the interval."""
 
@@ -253,7 +319,40 @@ def _local_baseline(x: np.ndarray) -> np.ndarray:
     return 0.5 * (np.maximum(np.minimum(a, b), np.minimum(c, d)) + np.minimum(np.maximum(a, b), np.maximum(c, d)))
 
 
-def _find_jumps(counter, common, other, tau: float):
+class Jumps(NamedTuple):
+    """Steps of one chain that counter-twist: step k lies between samples k and k + 1."""
+
+    steps: np.ndarray
+    sizes: np.ndarray
+    """Radians: the counter-twist of each step against its neighbours."""
+    purity: np.ndarray
+    """0-1: the share of what is unusual about the step that is counter-twist."""
+
+    def take(self, rows) -> Jumps:
+        return Jumps(self.steps[rows], self.sizes[rows], self.purity[rows])
+
+
+class ChainJumps(NamedTuple):
+    """What `_find_jumps` finds on one chain."""
+
+    clear: Jumps
+    """Steps pure enough to be jumps."""
+    weak: Jumps
+    """Steps only partly counter-twist: never a jump on their own, but the return partner
+    of a jump that has none (see `_weak_partner`)."""
+    tolerance: float
+    """Radians per step: the threshold raised by the chain's own noise."""
+
+
+class Signals(NamedTuple):
+    """Per-step kinematic signals of a chain (radians, (T-1,)), from `kinematic_changes`."""
+
+    counter: np.ndarray
+    common: np.ndarray
+    other: np.ndarray
+
+
+def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     """Steps where a chain counter-twists, with the jump size and its purity.
 
     A step is a jump when its counter-twist stands out from the neighbouring steps (above
@@ -261,38 +360,23 @@ def _find_jumps(counter, common, other, tau: float):
     is counter-twist: a whole-pose jump (the T-pose frame, a glitch) changes the common
     twist and the non-twist motion too, which errors never do.
 
-    Signals are (C, S) for C chains (or (S,) for one). Returns, per chain,
-    (steps, sizes, purities, tolerance, weak), where weak holds (steps, sizes, purities)
-    of steps that are only partly counter-twist: never a jump on their own, but the
-    return partner of a jump that has none (see `_weak_partner`).
+    Signals are (C, S) for C chains (or (S,) for one); the result has one entry per chain.
     """
-    counter, common, other = (np.atleast_2d(x) for x in (counter, common, other))
-    chains, steps = counter.shape
+    counter, common, other = (np.atleast_2d(x) for x in signals)
+    chains = counter.shape[0]
+    tau, window = limits.tau, limits.window
     # Each signal against the median of its neighbours. Jumps a few steps apart spoil
     # each other's median, so each suspect step (any signal out of line) is measured
     # again below against the nearest steps of the chain that are not suspect.
-    signals = (counter, common, other)
     other_rise = other - _local_baseline(other)
     local = [Q.wrap(counter - _local_baseline(counter)), Q.wrap(common - _local_baseline(common)), Q.wrap(other_rise)]
     suspect = (np.abs(local[0]) > tau) | (np.abs(local[1]) > tau) | (other_rise > tau)
-    quiet = np.flatnonzero(~suspect)
-    rows = np.flatnonzero(suspect)
-    if quiet.size and rows.size:
-        pos = np.searchsorted(quiet, rows)
-        before = quiet[np.clip(pos - 1, 0, quiet.size - 1)]
-        after = quiet[np.clip(pos, 0, quiet.size - 1)]
-        chain_of = rows // steps
-        before_ok = before // steps == chain_of
-        after_ok = after // steps == chain_of
-        before = np.where(before_ok, before, after)
-        after = np.where(after_ok, after, before)
-        usable = before_ok | after_ok
-        rows, before, after = rows[usable], before[usable], after[usable]
-
-    if quiet.size and rows.size:
-        for x, d in zip(signals, local):
-            flat_x, flat_d = x.ravel(), d.reshape(-1)
-            flat_d[rows] = Q.wrap(flat_x[rows] - 0.5 * (flat_x[before] + flat_x[after]))
+    # Against the median of its neighbours, noise stays noise while a ramp's inside
+    # does not stand out: this first reading is what local noise is measured on.
+    first_reading = np.abs(local[0])
+    first_noise = 1.4826 * np.median(first_reading, axis=1)
+    _grow_ramps(counter, suspect, np.maximum(tau, NOISE_FACTOR * first_noise), limits.ramp)
+    _remeasure_suspects((counter, common, other), local, suspect)
     jump, common_step, other_step = local
     # The chain's own noise, measured once the jumps no longer spoil their neighbours.
     noise = 1.4826 * np.median(np.abs(jump), axis=1)
@@ -300,13 +384,96 @@ def _find_jumps(counter, common, other, tau: float):
     unusual = 0.5 * np.abs(common_step) + np.maximum(0.0, other_step)
     purity = np.abs(jump) / (np.abs(jump) + unusual + 1e-12)
     large = np.abs(jump) > tolerance[:, None]
+    large[large] = _stands_out(jump, first_reading, np.nonzero(large), window)
     found = large & (purity > PURITY)
     weak = large & (purity > PARTNER_PURITY) & ~found
     out = []
     for k in range(chains):
         at, maybe = np.flatnonzero(found[k]), np.flatnonzero(weak[k])
-        out.append((at, jump[k, at], purity[k, at], float(tolerance[k]), (maybe, jump[k, maybe], purity[k, maybe])))
+        out.append(
+            ChainJumps(
+                Jumps(at, jump[k, at], purity[k, at]),
+                Jumps(maybe, jump[k, maybe], purity[k, maybe]),
+                float(tolerance[k]),
+            )
+        )
     return out
+
+
+def _stands_out(jump: np.ndarray, reading: np.ndarray, at: tuple[np.ndarray, np.ndarray], window: int) -> np.ndarray:
+    """Whether each step at (chain rows, step columns) stands out from the noise of the steps around it.
+
+    A chain's noise is not steady: a solver that loses a roll where the limb is straight
+    jitters there for a while, and jitter paired with jitter looks like a small interval.
+    So a jump must also exceed LOCAL_FACTOR robust standard deviations of `reading`
+    (absolute counter-twist against the neighbours' median) over the `window` steps on
+    each side of it.
+    """
+    rows, cols = at
+    if not rows.size:
+        return np.zeros(0, dtype=bool)
+    offsets = np.concatenate((np.arange(-window, 0), np.arange(1, window + 1)))
+    around = np.clip(cols[:, None] + offsets, 0, jump.shape[1] - 1)
+    local = 1.4826 * np.median(reading[rows[:, None], around], axis=1)
+    return np.abs(jump[rows, cols]) > LOCAL_FACTOR * local
+
+
+def _quiet_neighbours(suspect: np.ndarray, rows: np.ndarray):
+    """The nearest quiet (not suspect) steps before and after each flat index in `rows`, in the same chain.
+
+    Returns (rows, before, after) as flat indices, keeping the rows that have a quiet step
+    in their chain; where one side has none, the other stands in for it.
+    """
+    steps = suspect.shape[1]
+    quiet = np.flatnonzero(~suspect)
+    if not (quiet.size and rows.size):
+        return rows[:0], rows[:0], rows[:0]
+    pos = np.searchsorted(quiet, rows)
+    before = quiet[np.clip(pos - 1, 0, quiet.size - 1)]
+    after = quiet[np.clip(pos, 0, quiet.size - 1)]
+    chain_of = rows // steps
+    before_ok = before // steps == chain_of
+    after_ok = after // steps == chain_of
+    before = np.where(before_ok, before, after)
+    after = np.where(after_ok, after, before)
+    usable = before_ok | after_ok
+    return rows[usable], before[usable], after[usable]
+
+
+def _grow_ramps(counter: np.ndarray, suspect: np.ndarray, threshold: np.ndarray, rounds: int) -> None:
+    """Extend the suspect runs (in place) over the steps of counter-twist ramps.
+
+    An error's onset or return that ramps over several steps shows against the median
+    of its neighbours only at the ramp's two ends: inside, each step looks like the next.
+    So a step next to a suspect run joins it while its counter-twist, measured against
+    the nearest steps outside the grown run, exceeds the chain's `threshold`; then every
+    step of the ramp is measured against the quiet steps around the whole ramp.
+    """
+    for _ in range(rounds):
+        near = np.zeros_like(suspect)
+        near[:, 1:] |= suspect[:, :-1]
+        near[:, :-1] |= suspect[:, 1:]
+        near &= ~suspect
+        trial = suspect | near
+        rows, before, after = _quiet_neighbours(trial, np.flatnonzero(near))
+        if not rows.size:
+            return
+        flat = counter.ravel()
+        rise = np.abs(Q.wrap(flat[rows] - 0.5 * (flat[before] + flat[after])))
+        grow = rows[rise > threshold[rows // suspect.shape[1]]]
+        if not grow.size:
+            return
+        suspect.ravel()[grow] = True
+
+
+def _remeasure_suspects(signals, local, suspect: np.ndarray) -> None:
+    """Measure each suspect step of `local` (in place) against the nearest quiet steps of its chain."""
+    rows, before, after = _quiet_neighbours(suspect, np.flatnonzero(suspect))
+    if not rows.size:
+        return
+    for x, d in zip(signals, local, strict=True):
+        flat_x, flat_d = x.ravel(), d.reshape(-1)
+        flat_d[rows] = Q.wrap(flat_x[rows] - 0.5 * (flat_x[before] + flat_x[after]))
 
 
 def _wrap_scalar(angle: float) -> float:
@@ -314,25 +481,36 @@ def _wrap_scalar(angle: float) -> float:
     return angle - math.tau * math.ceil((angle - math.pi) / math.tau)
 
 
-def _pair_jumps(steps, sizes, tolerance: float, max_len: int):
+class Run(NamedTuple):
+    """Jumps first..last (indices into a jump list) that together form one interval."""
+
+    first: int
+    last: int
+    closing: float
+    """Radians: where the run's offset ends, ideally 0."""
+
+
+def _pair_jumps(steps, sizes, tolerance: float, max_len: int) -> list[Run]:
     """Group jumps into intervals whose offset returns to zero: the best-closing grouping.
 
     A run of consecutive jumps forms an interval when its running sum (the offset) comes
     back to within max(tolerance, CLOSE_SHARE x the level before the last jump) of zero
     within `max_len` samples. Runs are chosen by dynamic programming to maximise the
-    jumps explained, each counting from 1 (exact return) down to 0.5 (at the limit) by
-    how well its run closes: a jump whose partner was
-    missed (say, hidden in a whole-pose glitch) stays unexplained instead of borrowing the
-    next interval's onset. Returns a list of (first_jump, last_jump, residual) index runs.
+    twist explained: each jump counts with its size, weighted from 1 (exact return) down
+    to 0.5 (at the limit) by how well its run closes. A jump whose partner was missed
+    (say, hidden in a whole-pose glitch) stays unexplained instead of borrowing the next
+    interval's onset, and a small natural jump beside an error's onset is not drawn into
+    the error's interval, where it would spoil the return.
     """
     n = len(steps)
     best = [0.0] * (n + 1)
     choice: list[tuple[int, float] | None] = [None] * (n + 1)
     # Plain floats and running sums: this loop is the one place that walks jump by jump.
     step_list, size_list = steps.tolist(), sizes.tolist()
-    prefix = [0.0]
+    prefix, mass = [0.0], [0.0]
     for size in size_list:
         prefix.append(prefix[-1] + size)
+        mass.append(mass[-1] + abs(size))
     for i in range(1, n + 1):
         best[i], choice[i] = best[i - 1], None
         last = i - 1
@@ -346,7 +524,7 @@ def _pair_jumps(steps, sizes, tolerance: float, max_len: int):
             allowed = max(tolerance, CLOSE_SHARE * abs(before))
             if abs(closing) >= allowed or abs(before) < tolerance:
                 continue
-            score = best[a] + (last - a + 1) * (1.0 - 0.5 * abs(closing) / allowed)
+            score = best[a] + (mass[i] - mass[a]) * (1.0 - 0.5 * abs(closing) / allowed)
             if score > best[i]:
                 best[i], choice[i] = score, (a, closing)
     runs = []
@@ -356,105 +534,204 @@ def _pair_jumps(steps, sizes, tolerance: float, max_len: int):
             i -= 1
             continue
         a, closing = choice[i]
-        runs.append((a, i - 1, closing))
+        runs.append(Run(a, i - 1, closing))
         i = a
     return runs[::-1]
 
 
-def _split_at_returns(a: int, b: int, sizes: np.ndarray, tolerance: float):
-    """The run of jumps a..b cut wherever its offset comes back near zero.
+def _split_at_returns(run: Run, sizes: np.ndarray, tolerance: float):
+    """The run of jumps cut wherever its offset comes back near zero.
 
     Two intervals a few frames apart may be paired as one run; cut, each is reviewed on
-    its own and the frames between them keep exactly their values. Yields
-    (first_jump, last_jump, closing offset) with at least two jumps each.
+    its own and the frames between them keep exactly their values. Yields Runs of at
+    least two jumps each.
     """
-    start, level = a, 0.0
-    for k in range(a, b + 1):
+    start, level = run.first, 0.0
+    for k in range(run.first, run.last + 1):
         previous, level = level, _wrap_scalar(level + sizes[k])
         returned = abs(level) < max(tolerance, CLOSE_SHARE * abs(previous))
-        if k == b or (k > start and k <= b - 2 and returned):
-            yield start, k, level
+        if k == run.last or (k > start and k <= run.last - 2 and returned):
+            yield Run(start, k, level)
             start, level = k + 1, 0.0
 
 
-def _weak_partner(k, steps, sizes, weak, spans, taken, tolerance: float, max_len: int) -> int | None:
+def _weak_partner(k: int, jumps: ChainJumps, spans, taken, max_len: int) -> int | None:
     """The weak step that best returns unpaired jump k, or None.
 
     It must be within `max_len` samples, with no other jump between them and outside
     every interval already found, and its size must cancel jump k's as a closing jump's
     would (within max(tolerance, CLOSE_SHARE x |size|)).
     """
-    weak_steps, weak_sizes, _ = weak
-    step, size = steps[k], sizes[k]
-    best, best_gap = None, max(tolerance, CLOSE_SHARE * abs(size))
-    for r in np.flatnonzero((np.abs(weak_steps - step) <= max_len) & ~taken).tolist():
-        lo, hi = sorted((step, weak_steps[r]))
+    steps, weak = jumps.clear.steps, jumps.weak
+    step, size = steps[k], jumps.clear.sizes[k]
+    best, best_gap = None, max(jumps.tolerance, CLOSE_SHARE * abs(size))
+    for r in np.flatnonzero((np.abs(weak.steps - step) <= max_len) & ~taken).tolist():
+        lo, hi = sorted((step, weak.steps[r]))
         if np.any((steps > lo) & (steps < hi)) or any(a <= lo <= b or a <= hi <= b for a, b in spans):
             continue
-        gap = abs(_wrap_scalar(size + weak_sizes[r]))
+        gap = abs(_wrap_scalar(size + weak.sizes[r]))
         if gap < best_gap:
             best, best_gap = r, gap
     return best
 
 
-def _kinematic_offset(jumps, samples: int, max_len: int):
-    """Level-shift offsets from validated, paired counter-twist jumps (from `_find_jumps`).
+class _Group(NamedTuple):
+    """Indices into the clear jumps followed by the weak ones, forming one interval."""
 
-    Inside an interval the offset is the running sum of its jumps, with the closing
-    mismatch spread over its levels; outside, it is exactly zero, so residuals never
-    accumulate into drift. A jump with no partner among the clear jumps may still find
-    one among the weak steps; left unpaired (an offset that does not return within
-    `max_len` samples, or before the clip ends), it is flagged but not corrected.
-    Returns offset (T,) and (first, last, peak, confidence, corrected) per interval.
+    rows: np.ndarray
+    closing: float
+
+
+def _paired_groups(jumps: ChainJumps, max_len: int) -> tuple[list[_Group], np.ndarray]:
+    """The intervals' jump groups, and which clear jumps found no partner.
+
+    Pairing goes from the largest jumps down (PAIRING_PASSES): a run of jumps must take
+    every jump between its ends, so a small natural jump inside a large error would
+    otherwise spoil that error's return. Jumps left alone by one pass join the next;
+    intervals found in a later pass may lie inside earlier ones, and their offsets add.
     """
-    offset = np.zeros(samples)
-    steps, sizes, purity, tolerance, weak = jumps
-    if steps.size == 0:
-        return offset, []
-    runs = [
-        (np.arange(sub[0], sub[1] + 1), sub[2])
-        for run in _pair_jumps(steps, sizes, tolerance, max_len)
-        for sub in _split_at_returns(*run[:2], sizes, tolerance)
-    ]
-    paired = np.zeros(steps.size, dtype=bool)
-    for idx, _ in runs:
-        paired[idx] = True
+    clear, weak = jumps.clear, jumps.weak
+    groups: list[_Group] = []
+    paired = np.zeros(clear.steps.size, dtype=bool)
+    for smallest in PAIRING_PASSES:
+        rows = np.flatnonzero(~paired & (np.abs(clear.sizes) >= smallest))
+        if rows.size < 2:
+            continue
+        sizes = clear.sizes[rows]
+        for run in _pair_jumps(clear.steps[rows], sizes, jumps.tolerance, max_len):
+            for sub in _split_at_returns(run, sizes, jumps.tolerance):
+                members = rows[sub.first : sub.last + 1]
+                groups.append(_Group(members, sub.closing))
+                paired[members] = True
     # Second chance: a weak step as the partner of a jump left alone. Weak steps are
-    # appended after the clear ones, so a run lists indices into the joined arrays.
-    spans = [(steps[idx[0]], steps[idx[-1]]) for idx, _ in runs]
-    taken = np.zeros(weak[0].size, dtype=bool)
+    # appended after the clear ones, so a group lists indices into the joined arrays.
+    spans = [(clear.steps[g.rows[0]], clear.steps[g.rows[-1]]) for g in groups]
+    taken = np.zeros(weak.steps.size, dtype=bool)
     for k in np.flatnonzero(~paired).tolist():
-        r = _weak_partner(k, steps, sizes, weak, spans, taken, tolerance, max_len)
+        r = _weak_partner(k, jumps, spans, taken, max_len)
         if r is not None:
             taken[r] = paired[k] = True
-            idx = np.array(sorted((k, steps.size + r), key=lambda i: steps[i] if i < steps.size else weak[0][r]))
-            runs.append((idx, _wrap_scalar(sizes[k] + weak[1][r])))
-            spans.append(tuple(sorted((steps[k], weak[0][r]))))
-    all_steps = np.concatenate((steps, weak[0]))
-    all_sizes = np.concatenate((sizes, weak[1]))
-    all_purity = np.concatenate((purity, weak[2]))
+            rows = [k, clear.steps.size + r] if clear.steps[k] < weak.steps[r] else [clear.steps.size + r, k]
+            groups.append(_Group(np.array(rows), _wrap_scalar(clear.sizes[k] + weak.sizes[r])))
+            spans.append(tuple(sorted((clear.steps[k], weak.steps[r]))))
+    return groups, ~paired
 
-    records = []
-    for idx, closing in runs:
-        # A run holds a few jumps: plain floats, no per-call numpy cost.
-        run_sizes, run_purity = all_sizes[idx].tolist(), all_purity[idx].tolist()
-        starts = (all_steps[idx] + 1).tolist()  # a jump lies between samples step and step + 1
-        n = len(idx) - 1
+
+class Ramps(NamedTuple):
+    """Jumps on consecutive steps with one sign, each run taken as one jump (an onset or return that ramps)."""
+
+    events: Jumps
+    """One jump per run: its first step, the run's total size and its size-weighted purity."""
+    members: list[np.ndarray]
+    """Per run, the indices of its jumps in the jump list it was made from."""
+
+
+def _ramps(jumps: Jumps) -> Ramps:
+    """`jumps` with each run of consecutive same-sign steps collapsed into one event.
+
+    A ramp changes pace smoothly; two neighbouring steps whose sizes differ by more than
+    RAMP_RATIO are two events (one interval's return next to the next one's onset, or an
+    error's onset beside a natural jump).
+    """
+    if not jumps.steps.size:
+        return Ramps(jumps, [])
+    size = np.abs(jumps.sizes)
+    uneven = np.maximum(size[1:], size[:-1]) > RAMP_RATIO * np.minimum(size[1:], size[:-1])
+    cut = (np.diff(jumps.steps) != 1) | (np.signbit(jumps.sizes[1:]) != np.signbit(jumps.sizes[:-1])) | uneven
+    starts = np.flatnonzero(np.concatenate(([True], cut)))
+    weight = np.abs(jumps.sizes)
+    sizes = Q.wrap(np.add.reduceat(jumps.sizes, starts))
+    purity = np.add.reduceat(jumps.purity * weight, starts) / np.maximum(np.add.reduceat(weight, starts), 1e-12)
+    members = np.split(np.arange(jumps.steps.size), starts[1:])
+    return Ramps(Jumps(jumps.steps[starts], sizes, purity), members)
+
+
+def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int) -> tuple[np.ndarray, list[Interval]]:
+    """Level-shift offsets (radians, (T,)) and intervals from validated, paired counter-twist jumps.
+
+    Jumps on consecutive steps with one sign are one event (an onset or return that
+    ramps), paired as one. Inside an interval the offset is the running sum of its
+    jumps, step by step through a ramp, with the closing mismatch spread over its
+    levels; outside, it is exactly zero, so residuals never accumulate into drift. An
+    event with no partner among the clear ones may still find one among the weak steps;
+    left unpaired (an offset that does not return within `max_len` samples, or before
+    the clip ends), it is flagged with its whole size but not corrected.
+    """
+    offset = np.zeros(samples)
+    if jumps.clear.steps.size == 0:
+        return offset, []
+    clear, weak = _ramps(jumps.clear), _ramps(jumps.weak)
+    groups, unpaired = _paired_groups(ChainJumps(clear.events, weak.events, jumps.tolerance), max_len)
+    # Events index the clear ramps then the weak ones; members index the joined jump lists.
+    every = Jumps(*(np.concatenate(pair) for pair in zip(jumps.clear, jumps.weak, strict=True)))
+    members = clear.members + [m + jumps.clear.steps.size for m in weak.members]
+
+    intervals = []
+    for group in groups:
+        rows = np.concatenate([members[r] for r in group.rows.tolist()])
+        # A group holds a few jumps: plain floats, no per-call numpy cost.
+        run_sizes = every.sizes[rows].tolist()
+        starts = (every.steps[rows] + 1).tolist()  # a jump lies between samples step and step + 1
+        n = len(rows) - 1
         levels, level = [], 0.0
         for k in range(n):
             level += run_sizes[k]
-            levels.append(_wrap_scalar(level) - closing * (k + 1) / (n + 1))
-        for value, first, end in zip(levels, starts[:-1], starts[1:]):
-            offset[first:end] = value
-        allowed = max(tolerance, CLOSE_SHARE * abs(_wrap_scalar(level)))
-        quality = 1.0 - abs(closing) / allowed
+            levels.append(_wrap_scalar(level) - group.closing * (k + 1) / (n + 1))
+        for value, first, end in zip(levels, starts[:-1], starts[1:], strict=True):
+            offset[first:end] += value
+        purity = clear.events.purity.tolist() + weak.events.purity.tolist()
         peak = max(levels, key=abs)
-        records.append((starts[0], starts[-1] - 1, peak, sum(run_purity) / len(run_purity) * quality, True))
-    for k in np.flatnonzero(~paired):
-        sample = int(steps[k] + 1)
-        records.append((sample, sample, float(sizes[k]), 0.5 * float(purity[k]), False))
-    records.sort()
-    return offset, records
+        confidence = _confidence(purity[group.rows[0]], purity[group.rows[-1]], group.closing, peak, jumps.tolerance)
+        intervals.append(_interval(starts[0], starts[-1] - 1, peak, confidence))
+    for k in np.flatnonzero(unpaired).tolist():
+        steps = jumps.clear.steps[clear.members[k]]
+        size, purity = float(clear.events.sizes[k]), float(clear.events.purity[k])
+        intervals.append(_interval(steps[0] + 1, steps[-1] + 1, size, 0.5 * purity, False))
+    intervals.sort(key=lambda iv: (iv.first, iv.last))
+    return offset, intervals
+
+
+def _confidence(onset: float, back: float, closing: float, peak: float, tolerance: float) -> float:
+    """0-1: how sure an interval is an error, from the evidence on both sides of it.
+
+    Both its onset and its return must be counter-twist (their purity: the weaker one
+    counts), and the return must bring the offset back: the closing mismatch against what
+    `_pair_jumps` allows for this size, squared so that a small mismatch costs little.
+    """
+    allowed = max(tolerance, CLOSE_SHARE * abs(peak))
+    return min(onset, back) * max(0.0, 1.0 - (closing / allowed) ** 2)
+
+
+def _interval(first: int, last: int, peak: float, confidence: float, corrected: bool = True) -> Interval:
+    """An Interval from engine units: peak in radians, confidence clipped to 0-1."""
+    return Interval(int(first), int(last), math.degrees(peak), min(max(float(confidence), 0.0), 1.0), corrected)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """The settings in samples: the threshold per step (radians) and the longest interval."""
+
+    tau: float
+    max_len: int
+    estimator: str
+    min_confidence: float
+    window: int
+    """Steps on each side of a jump for its local noise (LOCAL_WINDOW)."""
+    ramp: int
+    """The most steps an onset or return may ramp over (RAMP)."""
+
+
+def _checked_settings(settings: RefineSettings, fps: float) -> Limits:
+    """The settings checked and converted to samples at `fps`."""
+    check_settings(settings)
+    if not 0 < fps < np.inf:
+        raise ValueError(f"the frame rate must be a positive finite number, not {fps!r}")
+    max_len = max(1, int(round(settings.max_interval * fps)))  # noqa: RUF046 (numpy 1.x rounds to a float)
+    window = max(4, int(round(LOCAL_WINDOW * fps)))  # noqa: RUF046
+    ramp = max(2, math.ceil(RAMP * fps))
+    return Limits(
+        np.radians(settings.threshold) / fps, max_len, settings.estimator, settings.min_confidence, window, ramp
+    )
 
 
 SETTING_LIMITS = {"threshold": (0.0, 1e6), "max_interval": (0.0, 1e6)}
@@ -469,14 +746,9 @@ def check_settings(settings: RefineSettings) -> None:
         value = getattr(settings, name)
         if not (isinstance(value, (int, float, np.floating)) and low < value <= high):
             raise ValueError(f"{name} must be a number above {low:g} and at most {high:g}, not {value!r}")
-
-
-def _checked_settings(settings: RefineSettings, fps: float) -> tuple[float, int]:
-    """The threshold per sample (radians) and the longest interval in samples."""
-    check_settings(settings)
-    if not 0 < fps < np.inf:
-        raise ValueError(f"the frame rate must be a positive finite number, not {fps!r}")
-    return np.radians(settings.threshold) / fps, max(1, round(settings.max_interval * fps))
+    floor = settings.min_confidence
+    if not (isinstance(floor, (int, float, np.floating)) and 0.0 <= floor <= 1.0):
+        raise ValueError(f"min_confidence must be a number from 0 to 1, not {floor!r}")
 
 
 def _normalized(geometry: ChainGeometry) -> ChainGeometry:
@@ -485,40 +757,78 @@ def _normalized(geometry: ChainGeometry) -> ChainGeometry:
         Q.normalize_vector(np.asarray(geometry.axis, float)),
         Q.normalize(np.asarray(geometry.child_rest, float)),
         Q.normalize_vector(np.asarray(geometry.grandchild_dir, float)),
+        tuple(Q.normalize(np.asarray(r, float)) for r in geometry.middle_rest),
     )
 
 
-def _refine(parent, child, geometry, tau, max_len, estimator, keep, jumps=None) -> ChainResult:
+@dataclass
+class ChainTrack:
+    """One chain's validated input: parent and child rotations, and the carried middle.
+
+    composite is the child's composite local rotation across the middle bones
+    (carry ⊗ child, see `carried`), or the child itself when there are none.
+    """
+
+    parent: np.ndarray
+    child: np.ndarray
+    geometry: ChainGeometry
+    carry: np.ndarray | None = None
+
+    @property
+    def composite(self) -> np.ndarray:
+        return self.child if self.carry is None else Q.multiply(self.carry, self.child)
+
+
+def _paper_intervals(track: ChainTrack, tau: float) -> tuple[np.ndarray, list[Interval]]:
+    """Eq. 13 offsets and their runs as intervals, confidence from the evidence ratio."""
+    d_parent, d_child = paper_changes(track.parent, track.composite, track.geometry)
+    offset, flagged, ratio = _paper_offset(d_parent, d_child, tau)
+    intervals = []
+    for first, last in _runs(np.abs(offset) > 0.0):
+        seg = offset[first : last + 1]
+        steps = flagged[max(0, first - 1) : last + 1]
+        conf = float(np.mean(ratio[max(0, first - 1) : last + 1][steps])) if steps.any() else 0.0
+        intervals.append(_interval(first, last, float(seg[np.argmax(np.abs(seg))]), conf))
+    return offset, intervals
+
+
+def _kept(offset: np.ndarray, intervals: list[Interval], keep) -> tuple[np.ndarray, list[Interval]]:
+    """Offsets outside the `keep` (first, last) sample ranges zeroed, their intervals marked uncorrected."""
+    mask = np.zeros(offset.size, dtype=bool)
+    for first, last in keep:
+        mask[max(0, first) : last + 1] = True
+    intervals = [replace(iv, corrected=iv.corrected and bool(mask[iv.first : iv.last + 1].any())) for iv in intervals]
+    return np.where(mask, offset, 0.0), intervals
+
+
+def _floored(offset: np.ndarray, intervals: list[Interval], floor: float) -> tuple[np.ndarray, list[Interval]]:
+    """Intervals below the confidence floor left uncorrected (their offset zeroed), still flagged.
+
+    The `paper` estimator is kept as published, without a floor."""
+    low = [iv for iv in intervals if iv.corrected and iv.confidence < floor]
+    if not low:
+        return offset, intervals
+    offset = offset.copy()
+    for iv in low:
+        offset[iv.first : iv.last + 1] = 0.0
+    return offset, [replace(iv, corrected=False) if iv in low else iv for iv in intervals]
+
+
+def _refine(track: ChainTrack, limits: Limits, keep=None, jumps: ChainJumps | None = None) -> ChainResult:
     """refine_chain on validated input; `jumps` are this chain's precomputed `_find_jumps`, if any."""
-    samples = parent.shape[0]
+    samples = track.parent.shape[0]
     if samples < 3:
-        return ChainResult(parent, child, np.zeros(samples), [])
-    if estimator == "paper":
-        d_parent, d_child = paper_changes(parent, child, geometry)
-        offset, flagged, ratio = _paper_offset(d_parent, d_child, tau)
-        records = []
-        for first, last in _runs(np.abs(offset) > 0.0):
-            seg = offset[first : last + 1]
-            steps = flagged[max(0, first - 1) : last + 1]
-            conf = float(np.mean(ratio[max(0, first - 1) : last + 1][steps])) if steps.any() else 0.0
-            records.append((first, last, float(seg[np.argmax(np.abs(seg))]), conf, True))
+        return ChainResult(track.parent, track.child, np.zeros(samples), [])
+    if limits.estimator == "paper":
+        offset, intervals = _paper_intervals(track, limits.tau)
     else:
         if jumps is None:
-            jumps = _find_jumps(*kinematic_changes(parent, child, geometry), tau)[0]
-        offset, records = _kinematic_offset(jumps, samples, max_len)
-
+            jumps = _find_jumps(Signals(*kinematic_changes(track.parent, track.composite, track.geometry)), limits)[0]
+        offset, intervals = _kinematic_offset(jumps, samples, limits.max_len)
+        offset, intervals = _floored(offset, intervals, limits.min_confidence)
     if keep is not None:
-        mask = np.zeros(samples, dtype=bool)
-        for first, last in keep:
-            mask[max(0, first) : last + 1] = True
-        offset = np.where(mask, offset, 0.0)
-        records = [(f, l, p, c, ok and bool(mask[f : l + 1].any())) for f, l, p, c, ok in records]
-
-    intervals = [
-        Interval(int(f), int(l), float(np.degrees(p)), float(np.clip(c, 0.0, 1.0)), bool(ok))
-        for f, l, p, c, ok in records
-    ]
-    new_parent, new_child = add_twist(parent, child, geometry, -offset)
+        offset, intervals = _kept(offset, intervals, keep)
+    new_parent, new_child = add_twist(track.parent, track.child, track.geometry, -offset, carry=track.carry)
     return ChainResult(new_parent, new_child, np.degrees(offset), intervals)
 
 
@@ -530,16 +840,19 @@ def refine_chain(
     fps: float,
     settings: RefineSettings = RefineSettings(),
     keep: list[tuple[int, int]] | None = None,
+    middle: Sequence[np.ndarray] = (),
 ) -> ChainResult:
     """Detect twist errors on one chain and remove them from the parent.
 
-    parent, child: (T, 4) local rotations. fps converts the threshold (°/s) and the
-    longest interval (s) to samples. keep: if given, only offsets inside these
-    (first, last) sample ranges are removed; other intervals are reported uncorrected.
+    parent, child: (T, 4) local rotations; middle: those of the bones between them, for a
+    chain across a hinge. fps converts the threshold (°/s) and the longest interval (s)
+    to samples. keep: if given, only offsets inside these (first, last) sample ranges are
+    removed; other intervals are reported uncorrected.
     """
-    chain = Chain("parent", "child")
+    names = tuple(f"middle{k}" for k in range(len(middle)))
+    chain = Chain("parent", "child", middle=names)
     _, results = refine_chains(
-        {"parent": parent, "child": child},
+        {"parent": parent, "child": child, **dict(zip(names, middle, strict=True))},
         [chain],
         {chain: geometry},
         fps=fps,
@@ -549,70 +862,120 @@ def refine_chain(
     return results[chain]
 
 
-def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings(), keep=None):
-    """Refine several chains of one skeleton in order (root-first), each seeing the last's output.
+HINGE_TWIST = np.radians(1.0)
+"""A middle bone is a hinge in a clip when its median twist about the chain axis is below this."""
 
-    rotations: bone name -> (T, 4). geometries: Chain -> ChainGeometry. keep: optional
-    Chain -> list of (first, last) sample ranges. Returns (new rotations, Chain -> ChainResult).
 
-    The kinematic signals and jumps are found in vectorized passes over blocks of chains; where
-    an earlier chain's correction changed a chain's bones, only the steps next to the
-    changed frames are computed again.
+def hinge_problem(chain: Chain, geometry: ChainGeometry, rotations: dict[str, np.ndarray]) -> str:
+    """Why `chain`'s middle bones are not hinges in these rotations, or "" when they are (or it has none).
+
+    A middle bone that twists about the chain axis can take the counter-twist itself, and
+    the chain's twist would be read across a joint that is not carried along. The median
+    is used so that errors, which last a small part of a clip, do not change the answer.
     """
-    tau, max_len = _checked_settings(settings, fps)
+    for name, rest in zip(chain.middle, geometry.middle_rest, strict=True):
+        axis = Q.rotate(Q.conjugate(rest), geometry.axis)
+        twist = float(np.median(np.abs(Q.twist_angle(rotations[name], axis))))
+        if twist >= HINGE_TWIST:
+            return f'"{name}" twists about the chain axis (median {np.degrees(twist):.1f}°), so it is not a hinge here'
+    return ""
+
+
+def _validated(rotations, chains, geometries) -> tuple[dict[str, np.ndarray], dict[Chain, ChainGeometry]]:
+    """The rotations with every chain bone checked and unit, and the normalized geometries."""
     current = dict(rotations)
-    bones = {b for chain in chains for b in (chain.parent, chain.child)}
+    bones = {b for chain in chains for b in chain.bones}
     for bone in bones:
         current[bone] = _validate_rotations(bone, current[bone])
     if len({current[b].shape for b in bones}) > 1:
         raise ValueError("every bone must have the same number of samples")
     geoms = {chain: _normalized(geometries[chain]) for chain in chains}
+    for chain in chains:
+        if len(chain.middle) != len(geoms[chain].middle_rest):
+            raise ValueError(
+                f"chain {chain.parent} > {chain.child} has {len(chain.middle)} middle bone(s) but its geometry "
+                f"{len(geoms[chain].middle_rest)}"
+            )
+    return current, geoms
+
+
+def _track(current: dict[str, np.ndarray], chain: Chain, geometry: ChainGeometry) -> ChainTrack:
+    return ChainTrack(
+        current[chain.parent], current[chain.child], geometry, carried(geometry, [current[m] for m in chain.middle])
+    )
+
+
+def _block_jumps(tracks: list[ChainTrack], limits: Limits) -> tuple[list[Signals], list[ChainJumps]]:
+    """Kinematic signals and jumps of every chain, in vectorized passes over blocks of chains."""
+    signals: list[Signals] = []
+    found: list[ChainJumps] = []
+    samples = tracks[0].parent.shape[0]
+    per_block = max(1, BLOCK_SAMPLES // samples)
+    for start in range(0, len(tracks), per_block):
+        block = tracks[start : start + per_block]
+        stacked = ChainGeometry(
+            np.stack([t.geometry.axis for t in block])[:, None, :], np.stack([t.geometry.child_rest for t in block])
+        )
+        # Stored (C, 4, T) and viewed as (C, T, 4): each component is contiguous along
+        # the frames, as kinematic_changes wants it, with no second copy.
+        parents = np.moveaxis(np.array([t.parent.T for t in block]), 1, -1)
+        children = np.moveaxis(np.array([t.composite.T for t in block]), 1, -1)
+        block_signals = Signals(*kinematic_changes(parents, children, stacked))
+        signals += [Signals(*s) for s in zip(*block_signals, strict=True)]
+        found += _find_jumps(block_signals, limits)
+    return signals, found
+
+
+def _patched_jumps(signals: Signals, track: ChainTrack, frames: np.ndarray, limits: Limits) -> ChainJumps:
+    """This chain's jumps after earlier chains changed its bones on `frames`.
+
+    Only the steps next to the changed frames are computed again."""
+    steps = np.flatnonzero(frames[:-1] | frames[1:])
+    pairs = np.stack((steps, steps + 1), axis=1)
+    patch = kinematic_changes(track.parent[pairs], track.composite[pairs], track.geometry)
+    for signal, values in zip(signals, patch, strict=True):
+        signal[steps] = values[:, 0]
+    return _find_jumps(signals, limits)[0]
+
+
+def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings(), keep=None):
+    """Refine several chains of one skeleton in order (root-first), each seeing the last's output.
+
+    rotations: bone name -> (T, 4), for every bone of every chain (middle bones too).
+    geometries: Chain -> ChainGeometry. keep: optional Chain -> list of (first, last)
+    sample ranges. Returns (new rotations, Chain -> ChainResult). A chain across a hinge
+    whose middle bones twist in this clip is left alone, its result saying why.
+
+    The kinematic signals and jumps are found in vectorized passes over blocks of chains; where
+    an earlier chain's correction changed a chain's bones, only the steps next to the
+    changed frames are computed again.
+    """
+    limits = _checked_settings(settings, fps)
+    current, geoms = _validated(rotations, chains, geometries)
+    samples = current[chains[0].parent].shape[0] if chains else 0
+    skipped = {chain: hinge_problem(chain, geoms[chain], current) for chain in chains}
+    active = [chain for chain in chains if not skipped[chain]]
 
     signals = batch = None
-    samples = current[chains[0].parent].shape[0] if chains else 0
-    if settings.estimator == "kinematic" and chains and samples >= 3:
-        signals, batch = [], []
-        per_block = max(1, BLOCK_SAMPLES // samples)
-        for start in range(0, len(chains), per_block):
-            block = chains[start : start + per_block]
-            stacked = ChainGeometry(
-                np.stack([geoms[c].axis for c in block])[:, None, :], np.stack([geoms[c].child_rest for c in block])
-            )
-            # Stored (C, 4, T) and viewed as (C, T, 4): each component is contiguous along
-            # the frames, as kinematic_changes wants it, with no second copy.
-            parents = np.moveaxis(np.array([current[c.parent].T for c in block]), 1, -1)
-            children = np.moveaxis(np.array([current[c.child].T for c in block]), 1, -1)
-            block_signals = kinematic_changes(parents, children, stacked)
-            signals += zip(*block_signals)
-            batch += _find_jumps(*block_signals, tau)
+    if limits.estimator == "kinematic" and active and samples >= 3:
+        signals, batch = _block_jumps([_track(current, c, geoms[c]) for c in active], limits)
+    index = {chain: k for k, chain in enumerate(active)}
 
     moved: dict[str, np.ndarray] = {}  # bone -> frames an earlier chain's correction changed
     results = {}
-    for k, chain in enumerate(chains):
+    for chain in chains:
+        if skipped[chain]:
+            results[chain] = ChainResult(
+                current[chain.parent], current[chain.child], np.zeros(samples), [], skipped[chain]
+            )
+            continue
+        track = _track(current, chain, geoms[chain])
         jumps = None
         if batch is not None:
-            hit = [moved[b] for b in (chain.parent, chain.child) if b in moved]
-            if hit:
-                # Bring this chain's signals up to date on the steps next to changed frames only.
-                frames = np.logical_or.reduce(hit)
-                steps = np.flatnonzero(frames[:-1] | frames[1:])
-                pairs = np.stack((steps, steps + 1), axis=1)
-                patch = kinematic_changes(current[chain.parent][pairs], current[chain.child][pairs], geoms[chain])
-                for signal, values in zip(signals[k], patch):
-                    signal[steps] = values[:, 0]
-                jumps = _find_jumps(*signals[k], tau)[0]
-            else:
-                jumps = batch[k]
-        result = _refine(
-            current[chain.parent],
-            current[chain.child],
-            geoms[chain],
-            tau,
-            max_len,
-            settings.estimator,
-            None if keep is None else keep.get(chain, []),
-            jumps,
-        )
+            k = index[chain]
+            hit = [moved[b] for b in chain.bones if b in moved]
+            jumps = _patched_jumps(signals[k], track, np.logical_or.reduce(hit), limits) if hit else batch[k]
+        result = _refine(track, limits, None if keep is None else keep.get(chain, []), jumps)
         changed = result.offset != 0.0
         if changed.any():
             for bone in (chain.parent, chain.child):

@@ -2,24 +2,28 @@
 """The paper's experiment (§4): synthetic level-shift errors on BVH clips, refined and scored.
 
 Runs on BVH files without Blender, through the same `engine.refine_chains` the add-on
-uses. Two protocols: `plain` (the paper's), and `natural` (the clip first gets natural
-child twist and rotation jitter, as full 3-DOF solver output has, before errors are
-injected). Per joint type it gathers FSR, MAE, RMSE and RER, and the change made to
-frames without error and to clean clips.
+uses. Protocols: `plain` (the paper's: the offset on a parent, its child compensated),
+`hinge` (across the elbow or knee: the offset on the upper arm or thigh, the forearm or
+shin left as it was, the hand or foot compensated), and each `natural` (the clip first
+gets natural child twist and rotation jitter, as full 3-DOF solver output has, before
+errors are injected). Per joint type it gathers FSR, MAE, RMSE and RER, and the change
+made to frames without error and to clean clips, outside the intervals the engine finds
+in the clean clip itself (real errors, listed by `real_intervals` with their evidence).
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from . import bvh as bvh_io
 from . import engine, metrics, synthetic
-from .chains import Chain, detect_chains
+from .chains import Chain, detect_chains, with_hinges
 
-PROTOCOLS = ("plain", "natural")
+PROTOCOLS = ("plain", "natural", "hinge", "hinge natural")
 
 PAPER_TABLE = {
     "frames": 335004,
@@ -45,12 +49,26 @@ PAPER_JOINTS = {
 
 @dataclass
 class Skeleton:
-    """What the experiment needs of a BVH clip: chains, their geometry, local rotations."""
+    """What the experiment needs of a BVH clip: chains, their geometry, local rotations.
+
+    chains: the parent-child chains; hinges: the chains across the elbow and knee.
+    """
 
     chains: list[Chain]
     geometries: dict[Chain, engine.ChainGeometry]
     rotations: dict[str, np.ndarray]
     fps: float
+    hinges: list[Chain] = field(default_factory=list)
+    name: str = ""
+
+    @property
+    def order(self) -> list[Chain]:
+        """Every chain in processing order."""
+        return with_hinges(self.chains, self.hinges)
+
+    @property
+    def samples(self) -> int:
+        return next(iter(self.rotations.values())).shape[0]
 
 
 def joint_type(name: str) -> str:
@@ -61,13 +79,14 @@ def joint_type(name: str) -> str:
     return name
 
 
-def bvh_skeleton(clip: bvh_io.BVH) -> Skeleton:
+def bvh_skeleton(clip: bvh_io.BVH, name: str = "") -> Skeleton:
     """Chains found from the joint names, with rest geometry from the offsets."""
-    chains = list(detect_chains(bvh_io.bone_records(clip)))
-    geometries = {chain: bvh_io.chain_geometry(clip, chain) for chain in chains}
-    bones = sorted({b for c in chains for b in (c.parent, c.child)})
+    found = detect_chains(bvh_io.bone_records(clip))
+    every = found.with_hinges()
+    geometries = {chain: bvh_io.chain_geometry(clip, chain) for chain in every}
+    bones = sorted({b for c in every for b in c.bones})
     rotations = {b: clip.local_rotations(clip.index(b)) for b in bones}
-    return Skeleton(chains, geometries, rotations, clip.fps)
+    return Skeleton(list(found.chains), geometries, rotations, clip.fps, list(found.hinges), name)
 
 
 @dataclass
@@ -77,16 +96,38 @@ class Tally:
     overall: metrics.ErrorStats = field(default_factory=metrics.ErrorStats)
     joints: dict[str, metrics.ErrorStats] = field(default_factory=dict)
     collateral: metrics.ChangeStats = field(default_factory=metrics.ChangeStats)
+    """Change on frames without injected error, outside the clean clip's own intervals."""
     clean: metrics.ChangeStats = field(default_factory=metrics.ChangeStats)
+    """Change made to the clip as it is, on every frame."""
+    clean_outside: metrics.ChangeStats = field(default_factory=metrics.ChangeStats)
+    """Change made to the clip as it is, outside the intervals found in it."""
 
 
-def _child_axes(skel: Skeleton) -> dict[Chain, np.ndarray]:
+def _child_axes(skel: Skeleton, chains: list[Chain]) -> dict[Chain, np.ndarray]:
     """Each chain child's own bone axis, in its frame, for natural twist."""
     axes = {}
-    for chain, geom in skel.geometries.items():
-        own = geom.grandchild_dir if chain.grandchild is not None else geom.axis_in_child
-        axes[chain] = own
+    for chain in chains:
+        geom = skel.geometries[chain]
+        axes[chain] = geom.grandchild_dir if chain.grandchild is not None else geom.axis_in_child
     return axes
+
+
+def _natural_chains(skel: Skeleton, protocol: str) -> list[Chain]:
+    """The chains whose child gets natural twist: all of them, except hinges under the hinge protocol."""
+    if not protocol.startswith("hinge"):
+        return skel.chains
+    hinge_bones = {m for c in skel.hinges for m in c.middle}
+    return [c for c in skel.chains if c.child not in hinge_bones]
+
+
+def listed_frames(skel: Skeleton, results: dict[Chain, engine.ChainResult]) -> dict[str, np.ndarray]:
+    """Bone name -> samples inside an interval the engine listed on a chain of that bone."""
+    masks: dict[str, np.ndarray] = {}
+    for chain, result in results.items():
+        for iv in result.intervals:
+            for bone in (chain.parent, chain.child):
+                masks.setdefault(bone, np.zeros(skel.samples, dtype=bool))[iv.first : iv.last + 1] = True
+    return masks
 
 
 def score_clip(
@@ -98,40 +139,53 @@ def score_clip(
     threshold: float = engine.DEFAULT_THRESHOLD,
 ) -> None:
     """Inject errors into one clip, refine it with each estimator in `tallies`, and score it."""
-    truth = skel.rotations
-    if protocol == "natural":
-        truth = synthetic.add_natural_motion(truth, skel.chains, _child_axes(skel), skel.fps, rng)
-    elif protocol != "plain":
+    if protocol not in PROTOCOLS:
         raise ValueError(f"unknown protocol {protocol!r}")
-    corrupted, errors = synthetic.inject_level_shifts(truth, skel.chains, skel.geometries, rng)
-    samples = next(iter(truth.values())).shape[0]
+    truth = skel.rotations
+    if protocol.endswith("natural"):
+        natural = _natural_chains(skel, protocol)
+        truth = synthetic.add_natural_motion(truth, natural, _child_axes(skel, natural), skel.fps, rng)
+    targets = skel.hinges if protocol.startswith("hinge") else skel.chains
+    corrupted, errors = synthetic.inject_level_shifts(truth, targets, skel.geometries, rng)
+    samples = skel.samples
     masks = synthetic.error_masks(errors, samples)
+    none = np.zeros(samples, dtype=bool)
+    order = skel.order if protocol.startswith("hinge") else skel.chains
     for estimator, tally in tallies.items():
         settings = engine.RefineSettings(threshold=threshold, estimator=estimator)
-        refined = engine.refine_chains(corrupted, skel.chains, skel.geometries, fps=skel.fps, settings=settings)[0]
-        untouched = engine.refine_chains(truth, skel.chains, skel.geometries, fps=skel.fps, settings=settings)[0]
+        refined = engine.refine_chains(corrupted, order, skel.geometries, fps=skel.fps, settings=settings)[0]
+        untouched, found = engine.refine_chains(truth, order, skel.geometries, fps=skel.fps, settings=settings)
+        listed = listed_frames(skel, found)
+        # Inside the clean clip's own intervals the reference is the clean clip refined:
+        # a real error corrected there is not a failure to restore the clip as it was.
+        reference = {
+            b: np.where(listed[b][:, None], untouched[b], truth[b]) if b in listed else truth[b] for b in truth
+        }
         for err in errors:
             span = slice(err.first, err.last + 1)
             bone = err.chain.parent
-            before = metrics.error_degrees(corrupted[bone][span], truth[bone][span])
-            after = metrics.error_degrees(refined[bone][span], truth[bone][span])
+            before = metrics.error_degrees(corrupted[bone][span], reference[bone][span])
+            after = metrics.error_degrees(refined[bone][span], reference[bone][span])
             tally.overall.add(before, after)
             tally.joints.setdefault(joint_type(bone), metrics.ErrorStats()).add(before, after)
         for bone in truth:
-            clean_frames = ~masks.get(bone, np.zeros(samples, dtype=bool))
+            outside = ~listed.get(bone, none)
+            clean_frames = ~masks.get(bone, none) & outside
             tally.collateral.add(metrics.error_degrees(refined[bone], truth[bone])[clean_frames])
-            tally.clean.add(metrics.error_degrees(untouched[bone], truth[bone]))
+            change = metrics.error_degrees(untouched[bone], truth[bone])
+            tally.clean.add(change)
+            tally.clean_outside.add(change[outside])
 
 
 def throughput(skeletons: list[Skeleton], estimator: str = "kinematic", repeats: int = 3) -> float:
     """Chain-frames per second of refine_chains over the clips, best of `repeats` passes."""
     settings = engine.RefineSettings(estimator=estimator)
-    work = sum(len(s.chains) * next(iter(s.rotations.values())).shape[0] for s in skeletons)
+    work = sum(len(s.order) * s.samples for s in skeletons)
     best = float("inf")
     for _ in range(repeats):
         start = time.perf_counter()
         for s in skeletons:
-            engine.refine_chains(s.rotations, s.chains, s.geometries, fps=s.fps, settings=settings)
+            engine.refine_chains(s.rotations, s.order, s.geometries, fps=s.fps, settings=settings)
         best = min(best, time.perf_counter() - start)
     return work / best
 
@@ -144,7 +198,7 @@ def load(paths, drop_first: int = 0, every: int = 1) -> list[Skeleton]:
     """
     skeletons = []
     for path in paths:
-        skel = bvh_skeleton(bvh_io.read(path))
+        skel = bvh_skeleton(bvh_io.read(path), Path(path).stem)
         skel.rotations = {bone: q[drop_first::every] for bone, q in skel.rotations.items()}
         skel.fps /= every
         skeletons.append(skel)

@@ -76,9 +76,11 @@ def inject_level_shifts(
 ) -> tuple[dict[str, np.ndarray], list[InjectedError]]:
     """Add constant twist offsets to the parents of `targets` chains, compensating the children.
 
-    Each target gets `intervals` intervals of `length` samples with an offset of random
-    sign and magnitude in `magnitude` degrees. `margin` samples at each end stay clean
-    (CMU clips start with a T-pose frame). Returns the corrupted rotations and the errors.
+    On a chain across a hinge the middle bones keep their local rotations and the child
+    is counter-rotated through them (the hinge-crossing protocol). Each target gets
+    `intervals` intervals of `length` samples with an offset of random sign and magnitude
+    in `magnitude` degrees. `margin` samples at each end stay clean (CMU clips start with
+    a T-pose frame). Returns the corrupted rotations and the errors.
     """
     out = dict(rotations)
     errors: list[InjectedError] = []
@@ -89,7 +91,10 @@ def inject_level_shifts(
             value = float(rng.uniform(*magnitude) * rng.choice((-1.0, 1.0)))
             offsets[first : last + 1] = np.radians(value)
             errors.append(InjectedError(chain, first, last, value))
-        out[chain.parent], out[chain.child] = add_twist(out[chain.parent], out[chain.child], geometries[chain], offsets)
+        middle = [out[m] for m in chain.middle]
+        out[chain.parent], out[chain.child] = add_twist(
+            out[chain.parent], out[chain.child], geometries[chain], offsets, middle
+        )
     return out, errors
 
 
