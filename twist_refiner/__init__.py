@@ -16,9 +16,9 @@ _cli_commands: list = []
 
 def _blender_modules() -> tuple:
     """The Blender-side modules in registration order."""
-    from . import chain_ops, menus, operators, overlay, panels, preferences, properties, review
+    from . import chain_ops, export, menus, operators, overlay, panels, preferences, properties, review
 
-    return (preferences, properties, operators, review, chain_ops, panels, menus, overlay)
+    return (preferences, properties, operators, review, chain_ops, export, panels, menus, overlay)
 
 
 def _cli_command(argv: list[str]) -> int:

@@ -357,6 +357,7 @@ class TwistResultsPanel(_TwistPanel):
             op = row.operator("anim.twist_interval_review", text=text, icon=icon)
             op.index = -1
             op.state = state
+        layout.operator("anim.twist_results_export", text="Export...", icon="EXPORT")
 
 
 PANELS = (

@@ -116,8 +116,8 @@ def markers_property(**options):
     )
 
 
-def _redraw(context: bpy.types.Context) -> None:
-    """The shading and the plot follow the settings and the selected interval at once."""
+def redraw_editors(_owner, context: bpy.types.Context) -> None:
+    """Update callback: the shading and the plot follow the settings and the selected interval at once."""
     from . import overlay
 
     overlay.tag_redraw(context)
@@ -154,7 +154,7 @@ class TwistRefinerSettings(bpy.types.PropertyGroup):
         name="Shade Intervals",
         description="Shade the flagged frame ranges in the Graph Editor and Dope Sheet, coloured by status",
         default=True,
-        update=lambda _self, context: _redraw(context),
+        update=redraw_editors,
     )
     show_plot: BoolProperty(
         name="Twist Plot",
@@ -163,7 +163,7 @@ class TwistRefinerSettings(bpy.types.PropertyGroup):
             "in the Graph Editor"
         ),
         default=True,
-        update=lambda _self, context: _redraw(context),
+        update=redraw_editors,
     )
     jump_sets_preview: BoolProperty(
         name="Set Preview Range",
@@ -252,7 +252,7 @@ class TwistResults(bpy.types.PropertyGroup):
         name="Active Interval",
         description="The interval selected in the list",
         default=-1,
-        update=lambda _self, context: _redraw(context),
+        update=redraw_editors,
     )
     summary: StringProperty(name="Summary", description="What the last run did")
     estimator: StringProperty(name="Estimator", description="The estimator of the last run")

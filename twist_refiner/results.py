@@ -97,10 +97,9 @@ CORRECTED = ("corrected", "blended")
 """Statuses of intervals whose correction is in the keys."""
 
 
-def _frozen(item) -> tuple[FrameInterval, tuple[str, float, int]]:
-    """A stored interval as (FrameInterval, its review: state, strength, ease), safe to keep
-    while the list is rebuilt."""
-    interval = FrameInterval(
+def as_frame_interval(item) -> FrameInterval:
+    """A stored interval (TwistInterval) as a FrameInterval, as the report schema takes it."""
+    return FrameInterval(
         item.bone,
         item.child,
         item.frame_start,
@@ -111,7 +110,12 @@ def _frozen(item) -> tuple[FrameInterval, tuple[str, float, int]]:
         item.status.lower(),
         item.reason,
     )
-    return interval, (item.state, item.strength, item.ease)
+
+
+def _frozen(item) -> tuple[FrameInterval, tuple[str, float, int]]:
+    """A stored interval as (FrameInterval, its review: state, strength, ease), safe to keep
+    while the list is rebuilt."""
+    return as_frame_interval(item), (item.state, item.strength, item.ease)
 
 
 UNREVIEWED = ("PENDING", 1.0, properties.DEFAULT_EASE)

@@ -377,7 +377,7 @@ def test_the_plot_shows_the_twist_level_shift_before_and_its_removal_after(twist
     assert abs(_level(plot.after.parent, frames, first, last)) < 3.0
 
 
-def test_the_shading_covers_each_interval_in_its_status_colour(long_error) -> None:
+def test_the_shading_covers_each_interval_in_its_status_colour(long_error, capfd) -> None:
     from twist_refiner import overlay
 
     obj, _clean = long_error
@@ -388,7 +388,58 @@ def test_the_shading_covers_each_interval_in_its_status_colour(long_error) -> No
     assert [(x0, x1) for x0, x1, _c in rects] == [(iv.frame_start - 0.5, iv.frame_end + 0.5) for iv in res.intervals]
     flagged = [color for (_x0, _x1, color), iv in zip(rects, res.intervals, strict=True) if iv.status == "TOO_LONG"]
     assert flagged and all(color[:3] == overlay.FLAGGED_COLOR[:3] for color in flagged)
-    bpy.context.scene.twist_refiner.show_shading = False
+    capfd.readouterr()
+    bpy.context.scene.twist_refiner.show_shading = False  # its update callback redraws the editors
+    res.active_index = len(res.intervals) - 1
+    assert "Traceback" not in "".join(capfd.readouterr())
     with bpy.context.temp_override(object=obj, active_object=obj):
         assert overlay.shade_rects(bpy.context) == []
     assert len(overlay._handlers) == 3  # shading in two editors, the plot in the Graph Editor
+
+
+# --- export --------------------------------------------------------------------------------------
+
+
+def test_export_writes_the_batch_reports_schema_as_json_and_csv(twisted, tmp_path) -> None:
+    import csv
+    import json
+
+    from tests.blender.test_batch import run_batch
+    from twist_refiner.pipeline import report
+
+    obj, _clean = twisted
+    assert _run(obj, bpy.ops.anim.detect_twist) == {"FINISHED"}
+    res = obj.animation_data.action.twist_refiner_results
+    leg_index = next(i for i, iv in enumerate(res.intervals) if iv.bone == test_review.LEG.parent)
+    res.intervals[leg_index].state = "IGNORED"
+    blend = tmp_path / "take.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    with bpy.context.temp_override(object=obj, active_object=obj, selected_objects=[obj]):
+        assert bpy.ops.anim.twist_results_export(filepath=str(tmp_path / "take.json")) == {"FINISHED"}
+        assert bpy.ops.anim.twist_results_export(filepath=str(tmp_path / "take.csv"), file_format="CSV") == {"FINISHED"}
+    exported = json.loads((tmp_path / "take.json").read_text())
+    record = report.FileRecord.from_json(exported["files"][0])  # the schema's own reader takes it
+    assert [(iv.bone, iv.status) for iv in record.intervals] == [
+        (iv.bone, "ignored" if i == leg_index else "to_correct") for i, iv in enumerate(res.intervals)
+    ]
+    assert record.armatures[0].object == obj.name and record.counts.intervals == len(res.intervals)
+
+    # The batch's own report of the same file has the same keys at every level.
+    done = run_batch(blend, "--output", tmp_path / "out", "--detect-only", "--report", tmp_path / "batch.json")
+    assert done.returncode == 0, done.stdout + done.stderr
+    batch = json.loads((tmp_path / "batch.json").read_text())
+    assert set(exported) == set(batch)
+    ours, theirs = exported["files"][0], batch["files"][0]
+    assert set(ours) == set(theirs)
+    assert set(ours["armatures"][0]) == set(theirs["armatures"][0])
+    assert set(ours["intervals"][0]) == set(theirs["intervals"][0])
+    assert [(iv["bone"], iv["first_frame"], iv["last_frame"]) for iv in ours["intervals"]] == [
+        (iv["bone"], iv["first_frame"], iv["last_frame"]) for iv in theirs["intervals"]
+    ]
+
+    with open(tmp_path / "take.csv", newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0].keys()) == report.CSV_FIELDS
+    assert [(r["bone"], int(r["first_frame"]), r["status"]) for r in rows] == [
+        (iv["bone"], iv["first_frame"], iv["status"]) for iv in ours["intervals"]
+    ]

@@ -191,6 +191,8 @@ def test_interval_record_rounds_values_from_any_interval():
         "status": "too_long",
         "reason": "the offset lasts longer than Longest Interval",
     }
+    data = report.IntervalRecord.from_interval(Stored()).to_json()
+    assert report.IntervalRecord.from_json(data) == report.IntervalRecord.from_interval(Stored())
 
 
 def test_summary_and_progress_lines():

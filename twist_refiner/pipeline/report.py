@@ -199,6 +199,20 @@ class FileRecord:
         )
 
 
+CSV_FIELDS = ("input", "object", "action", *(f.name for f in dataclasses.fields(IntervalRecord)))
+"""Columns of the CSV form of a report: one row per interval, with its file, object and action."""
+
+
+def csv_rows(records: list[FileRecord]) -> list[dict]:
+    """The report's intervals as CSV rows (see CSV_FIELDS), armature by armature."""
+    return [
+        {"input": record.input, "object": armature.object, "action": armature.action, **iv.to_json()}
+        for record in records
+        for armature in record.armatures
+        for iv in armature.intervals or []
+    ]
+
+
 def progress_line(done: int, total: int, record: FileRecord) -> str:
     """The line printed as each file finishes."""
     name = Path(record.input).name
