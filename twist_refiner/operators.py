@@ -58,6 +58,7 @@ class _TwistRun:
             threshold=self.threshold,
             estimator=properties.estimator_key(self.estimator),
             max_interval=self.max_interval,
+            min_confidence=self.min_confidence,
         )
         wm = context.window_manager
         wm.progress_begin(0.0, 1.0)
@@ -68,7 +69,6 @@ class _TwistRun:
                 settings=settings,
                 frame_range=self.frame_range,
                 detect_only=self.detect_only_run(),
-                min_confidence=self.min_confidence,
                 keep_original=True,
                 report=self.report,
                 progress=lambda done, total: wm.progress_update(done / max(total, 1)),

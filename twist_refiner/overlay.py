@@ -124,7 +124,9 @@ def _preview(obj, channels, chain, geometry, row, scene) -> twist_plot.Series | 
         child.quaternions(),
         geometry,
         fps=fps,
-        settings=engine.RefineSettings(settings.threshold, settings.estimator.lower(), settings.max_interval),
+        settings=engine.RefineSettings(
+            settings.threshold, settings.estimator.lower(), settings.max_interval, settings.min_confidence
+        ),
         keep=[(int(rows[0]), int(rows[-1]))],
     )
     share = weights(len(frames), [Span(int(rows[0]), int(rows[-1]), row.strength, row.ease)])

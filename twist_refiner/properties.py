@@ -128,7 +128,7 @@ def min_confidence_property(**options):
     return FloatProperty(
         name="Minimum Confidence",
         description="Intervals with a lower confidence are flagged but not corrected (0 corrects all)",
-        default=0.0,
+        default=engine.DEFAULT_MIN_CONFIDENCE,
         min=0.0,
         max=1.0,
         subtype="FACTOR",

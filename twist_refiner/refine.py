@@ -91,15 +91,15 @@ def refine_object(
     chains: list[Chain] | None = None,
     frame_range: str = "ACTION",
     detect_only: bool = False,
-    min_confidence: float = 0.0,
     keep_original: bool = False,
     report: Callable[[set[str], str], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> RefineSummary:
     """Detect (and unless `detect_only`, remove) twist errors in `obj`'s assigned action.
 
-    `scene` gives the frame rate and ranges. Intervals below `min_confidence` are flagged,
-    not corrected; a stored interval's Strength below 1 corrects it in part. With
+    `scene` gives the frame rate and ranges. Intervals below `settings.min_confidence` are
+    flagged, not corrected (the engine's floor); a stored interval's Strength below 1 corrects
+    it in part. With
     `keep_original`, the first run that changes keys keeps a copy of the action as it was
     (see `original`). Raises a TwistError with a message for the
     user; the action is then exactly as it was. `report({'WARNING'}, msg)` receives
@@ -115,7 +115,7 @@ def refine_object(
 
     target = _validate(obj, scene, frame_range, chains)
     samples = _samples(target, _usable_chains(target, detect_only, warn, warnings), detect_only, warn)
-    found = _detect(target, samples, scene, settings, detect_only, min_confidence, progress, warn)
+    found = _detect(target, samples, scene, settings, detect_only, progress, warn)
     bones_changed: list[str] = []
     if not detect_only:
         writes = _plan_writes(samples, found.current, warn)
@@ -242,7 +242,6 @@ def _detect(
     scene: bpy.types.Scene,
     settings: engine.RefineSettings,
     detect_only: bool,
-    min_confidence: float,
     progress: Callable[[int, int], None] | None,
     warn: Warn,
 ) -> _Detection:
@@ -263,7 +262,7 @@ def _detect(
         raise RefineError(str(exc)) from None
     if progress is not None:
         progress(len(used), len(used))
-    spans, partial = _partial_corrections(chain_results, timeline, target.action, min_confidence, detect_only)
+    spans, partial = _partial_corrections(chain_results, timeline, target.action, detect_only)
     if spans and not detect_only:
         offsets = {c: r.offset for c, r in chain_results.items()}
         weights = {c: blend.weights(len(timeline), chain_spans) for c, chain_spans in spans.items()}
@@ -274,6 +273,7 @@ def _detect(
         settings.max_interval,
         fps,
         target.limits is not None,
+        settings.min_confidence,
     )
     intervals = _frame_intervals(chain_results, timeline, keep, detect_only, bounds, partial)
     too_long = rate_advice.too_long_count(chain_results, bounds)
@@ -416,10 +416,9 @@ def _complement(samples: int, ranges: list[tuple[int, int]]) -> list[tuple[int, 
     return out
 
 
-def _partial_corrections(chain_results, timeline: np.ndarray, action, min_confidence: float, detect_only: bool):
-    """Where less than the whole offset is removed: below `min_confidence` none, and where the
-    stored review gives an interval a Strength below 1, that share. Returns (chain -> spans for
-    `blend.weights`, (chain, interval index) -> its outcome)."""
+def _partial_corrections(chain_results, timeline: np.ndarray, action, detect_only: bool):
+    """Where the stored review gives a corrected interval a Strength below 1: that share of its
+    offset. Returns (chain -> spans for `blend.weights`, (chain, interval index) -> its outcome)."""
     stored = results.strengths(action)
     spacing = float(np.median(np.diff(timeline))) if len(timeline) > 1 else 1.0
     spans: dict[Chain, list[blend.Span]] = {}
@@ -427,13 +426,6 @@ def _partial_corrections(chain_results, timeline: np.ndarray, action, min_confid
     for chain, result in chain_results.items():
         for k, iv in enumerate(result.intervals):
             if not iv.corrected:
-                continue
-            if iv.confidence < min_confidence:
-                spans.setdefault(chain, []).append(blend.Span(iv.first, iv.last, 0.0))
-                partial[(chain, k)] = outcome.Outcome(
-                    "low_confidence",
-                    f"confidence {iv.confidence:.2f} is below Minimum Confidence {min_confidence:.2f}: left as it is",
-                )
                 continue
             first, last = float(timeline[iv.first]), float(timeline[iv.last])
             share = next(
@@ -497,9 +489,15 @@ def _frame_intervals(chain_results, timeline: np.ndarray, keep, detect_only: boo
         for k, iv in enumerate(result.intervals):
             ignored = kept is not None and not kept[iv.first : iv.last + 1].all()
             what = partial.get((chain, k)) or outcome.classify(
-                iv.first, iv.last, iv.corrected, ignored=ignored, detect_only=detect_only, limits=bounds
+                iv.first,
+                iv.last,
+                iv.corrected,
+                ignored=ignored,
+                detect_only=detect_only,
+                limits=bounds,
+                confidence=iv.confidence,
             )
-            corrected = iv.corrected and not ignored and what.status != "low_confidence"
+            corrected = iv.corrected and not ignored
             rows.append(
                 results.FrameInterval(
                     chain.parent,

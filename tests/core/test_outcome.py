@@ -20,6 +20,9 @@ def test_a_correctable_interval_is_to_correct_then_corrected_unless_ignored() ->
     assert outcome.classify(10, 20, True, ignored=False, detect_only=True, **kw).status == "to_correct"
     assert outcome.classify(10, 20, True, ignored=False, detect_only=False, **kw).status == "corrected"
     assert outcome.classify(10, 20, False, ignored=True, detect_only=False, **kw).status == "ignored"
+    floored = outcome.Limits(480, 48, 2.0, 24.0, range_limited=False, min_confidence=0.5)
+    low = outcome.classify(10, 20, False, ignored=False, detect_only=False, limits=floored, confidence=0.3)
+    assert low.status == "low_confidence" and "0.30 is below Minimum Confidence 0.50" in low.reason
 
 
 def test_an_unreturned_jump_says_whether_it_is_too_long_or_cut_by_the_range() -> None:

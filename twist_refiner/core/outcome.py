@@ -54,6 +54,8 @@ class Limits:
     """The scene's frame rate."""
     range_limited: bool
     """The run read a frame range, not the whole action: an offset may start or end outside it."""
+    min_confidence: float = 0.0
+    """The engine's confidence floor: intervals below it are flagged, not corrected."""
 
 
 def unreturned(first: int, limits: Limits) -> Outcome:
@@ -80,12 +82,28 @@ def unreturned(first: int, limits: Limits) -> Outcome:
     )
 
 
-def classify(first: int, last: int, correctable: bool, *, ignored: bool, detect_only: bool, limits: Limits) -> Outcome:
+def classify(
+    first: int,
+    last: int,
+    correctable: bool,
+    *,
+    ignored: bool,
+    detect_only: bool,
+    limits: Limits,
+    confidence: float = 1.0,
+) -> Outcome:
     """The outcome of an engine interval (samples first..last) once the run is over."""
     if ignored:
         return Outcome("ignored", "ignored in the review: left as it is")
+    if not correctable and first == last:
+        return unreturned(first, limits)
+    if not correctable and confidence < limits.min_confidence:
+        return Outcome(
+            "low_confidence",
+            f"confidence {confidence:.2f} is below Minimum Confidence {limits.min_confidence:.2f}: left as it is",
+        )
     if not correctable:
-        return unreturned(first, limits) if first == last else Outcome("ignored", "left as it is")
+        return Outcome("ignored", "left as it is")
     if detect_only:
         return Outcome("to_correct", "Refine Twist will correct it")
     return Outcome("corrected", "the offset was removed; the child keeps its global orientation")
