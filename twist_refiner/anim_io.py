@@ -83,6 +83,14 @@ def assigned_action(obj: bpy.types.Object) -> tuple[bpy.types.Action | None, obj
     return anim.action, (anim.action_slot if _SLOTTED else None)
 
 
+def sharing_objects(obj: bpy.types.Object) -> list[bpy.types.Object]:
+    """The other objects animated by the same F-curves: the same action (and on 4.4+ the same slot)."""
+    action, slot = assigned_action(obj)
+    if action is None:
+        return []
+    return [o for o in bpy.data.objects if o != obj and assigned_action(o) == (action, slot)]
+
+
 def channels_for(obj: bpy.types.Object) -> ActionChannels | None:
     """The F-curves the object's assigned action holds for it, or None without an action."""
     action, slot = assigned_action(obj)

@@ -24,4 +24,4 @@ if __name__ == "__main__":
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
     from twist_refiner.pipeline import run
 
-    sys.exit(run.main_from_script())
+    run.exit_now(run.main_from_script())

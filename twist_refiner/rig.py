@@ -95,3 +95,31 @@ def chain_geometry(armature: bpy.types.Armature, chain: Chain) -> ChainGeometry:
 def chain_geometries(armature: bpy.types.Armature, chains: list[Chain]) -> dict[Chain, ChainGeometry]:
     """Geometry of every chain, validating them all before any is used."""
     return {chain: chain_geometry(armature, chain) for chain in chains}
+
+
+def shared_rest_problem(obj: bpy.types.Object, sharers: list[bpy.types.Object], chains: list[Chain]) -> str | None:
+    """Why refining `obj`'s action would be wrong for armatures that share it, or None.
+
+    The correction is computed from one armature's rest geometry; another armature animated by
+    the same keys gets it too, which is right only where its chains have the same rest geometry.
+    """
+    mine = chain_geometries(obj.data, chains)
+    for other in sharers:
+        try:
+            theirs = chain_geometries(other.data, chains) if other.type == "ARMATURE" else None
+        except RigError:
+            theirs = None
+        if theirs is None or not all(_same_geometry(mine[c], theirs[c]) for c in chains):
+            return (
+                f'its action is shared with "{other.name}", whose rest pose differs: a correction right for '
+                f'"{obj.name}" would twist "{other.name}"; give each armature its own action'
+            )
+    return None
+
+
+def _same_geometry(a: ChainGeometry, b: ChainGeometry) -> bool:
+    return bool(
+        np.allclose(a.axis, b.axis, atol=1e-6)
+        and abs(float(np.dot(a.child_rest, b.child_rest))) > 1 - 1e-9
+        and np.allclose(a.grandchild_dir, b.grandchild_dir, atol=1e-6)
+    )

@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Hostile and careless input to the core: BVH files and engine settings (numpy only).
+"""Hostile and careless input without Blender: BVH files, engine settings, the batch's arguments and files.
 
 Every bad value is refused before any work, with the line and the reason; nothing else may
 escape (no RecursionError, OverflowError, IndexError), and nothing may hang. The fuzz tests
@@ -9,8 +9,11 @@ mutate the text of a real CMU clip (the built-in sample clip where ../shared is 
 from __future__ import annotations
 
 import contextlib
+import json
 import math
+import os
 import signal
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +24,7 @@ from hypothesis import strategies as st
 from twist_refiner.core import bvh as B
 from twist_refiner.core import engine, sample
 from twist_refiner.core.chains import Chain, detect_chains
+from twist_refiner.pipeline import arguments, files, report
 
 CMU_CLIP = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "cmu" / "02_01.bvh"
 
@@ -327,3 +331,116 @@ def test_fuzz_mutated_real_clip_parses_to_valid_data_or_a_bvh_error(text):
 def test_fuzz_arbitrary_text_never_raises_anything_but_a_bvh_error(text):
     with time_limit(5), contextlib.suppress(B.BVHError):
         assert_valid(B.parse("HIERARCHY\n" + text))
+
+
+# --- The batch's arguments and files (Blender-free parts) -----------------------------------
+
+
+def parse_args(*argv: str) -> arguments.Request:
+    return arguments.validate(arguments.build_parser().parse_args(list(argv)))
+
+
+def test_a_chain_listed_twice_is_a_usage_error(tmp_path):
+    chains = tmp_path / "chains.json"
+    same = {"parent": "LeftArm", "child": "LeftForeArm"}
+    chains.write_text(json.dumps([same, {"parent": "LeftForeArm", "child": "LeftHand"}, {**same, "grandchild": "X"}]))
+    with pytest.raises(arguments.UsageError, match=r"chain 3 \(LeftArm > LeftForeArm\) is listed twice \(as chain 1\)"):
+        parse_args("a.bvh", "--output", str(tmp_path / "out"), "--chains", str(chains))
+
+
+@pytest.mark.parametrize("where", ["folder", "under_a_file", "output_under_a_file"])
+def test_unwritable_report_or_output_is_a_usage_error(tmp_path, where):
+    (tmp_path / "afile").write_text("x")
+    out, report = tmp_path / "out", tmp_path / "r.json"
+    if where == "folder":
+        report = tmp_path
+    elif where == "under_a_file":
+        report = tmp_path / "afile" / "r.json"
+    else:
+        out = tmp_path / "afile" / "out"
+    with pytest.raises(arguments.UsageError, match=r"^--report|^--output"):
+        parse_args("a.bvh", "--output", str(out), "--report", str(report))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]  # nothing was made
+
+
+def test_the_output_folder_is_never_collected_as_input(tmp_path):
+    clips = tmp_path / "clips"
+    for name in ("a.bvh", "refined/a.bvh", "refined/refined/a.bvh", "sub/b.bvh"):
+        (clips / name).parent.mkdir(parents=True, exist_ok=True)
+        (clips / name).write_text("x")
+    items = files.collect([str(clips)], clips / "refined", recursive=True)
+    assert [Path(it.input).relative_to(clips).as_posix() for it in items] == ["a.bvh", "sub/b.bvh"]
+
+
+def test_an_input_that_links_to_an_output_of_the_run_is_refused(tmp_path):
+    clips, out = tmp_path / "clips", tmp_path / "out"
+    clips.mkdir()
+    out.mkdir()
+    (clips / "a.bvh").write_text("x")
+    (clips / "b.bvh").symlink_to(out / "a.bvh")
+    (out / "a.bvh").write_text("an earlier output")
+    a, b = files.collect([str(clips / "a.bvh"), str(clips / "b.bvh")], out, recursive=False)
+    assert a.problem is None and "is the output of" in b.problem and str(clips / "a.bvh") in b.problem
+
+
+def test_temp_names_fit_the_longest_legal_name(tmp_path):
+    output = tmp_path / ("n" * 251 + ".bvh")
+    with files.temp_output(output) as tmp:
+        assert tmp.parent == output.parent and len(tmp.name) < 40 and tmp.name.startswith(files.TEMP_TAG)
+        tmp.write_text("x")
+        os.replace(tmp, output)
+    assert output.read_text() == "x"
+
+
+def test_leftover_temp_files_of_dead_runs_are_removed_and_live_ones_kept(tmp_path):
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    stale = tmp_path / f"{files.TEMP_TAG}{dead.pid}-abcd.bvh"
+    live = tmp_path / f"{files.TEMP_TAG}{os.getpid()}-abcd.bvh"
+    other = tmp_path / "a.bvh"
+    for path in (stale, live, other):
+        path.write_text("")
+    files.remove_temps([files.Item("x.bvh", str(tmp_path / "x.bvh"), "bvh")])
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, other.name])
+
+
+def test_a_failed_file_reports_nothing_corrected():
+    interval = report.IntervalRecord("LeftArm", "LeftForeArm", 1, 5, 40.0, 0.9, True)
+    written = report.FileRecord("a.bvh", "bvh", output="out/a.bvh", status="ok", intervals=[interval])
+    written.counts.corrected = 1
+    failed = report.FileRecord("b.bvh", "bvh", output="out/b.bvh", intervals=[interval])
+    failed.counts.corrected = failed.counts.bones_changed = 1
+    failed.armatures = [
+        report.ArmatureRecord("arm", "act", [1.0, 9.0], intervals=[interval], bones_changed=["LeftArm"])
+    ]
+    failed.nothing_written()
+    assert failed.output is None and failed.counts.corrected == 0 and failed.counts.bones_changed == 0
+    assert not failed.intervals[0].corrected and not failed.armatures[0].intervals[0].corrected
+    assert report.summarize([written, failed], 1.0)["corrected"] == 1
+
+
+OPTION_WORDS = [
+    "--output", "--threshold", "--max-interval", "--estimator", "--chains", "--jobs", "--report", "--recursive",
+    "--detect-only", "--overwrite", "-o", "-j", "-r", "--", "--bogus", "nan", "inf", "-inf", "1e308", "0", "-1", "2",
+    "120", "paper", "kinematic", "auto", "a.bvh", "", " ", "é", "/", "/dev/null", "{tmp}", "{tmp}/r.json",
+    "{tmp}/missing.json", "{tmp}/file", "{tmp}/file/x",
+]  # fmt: skip
+
+
+@settings(max_examples=300)
+@given(st.lists(st.sampled_from(OPTION_WORDS) | st.text(max_size=6), max_size=10))
+def test_fuzz_any_command_line_is_a_request_or_a_usage_error(tmp_path_factory, words):
+    tmp = tmp_path_factory.getbasetemp() / "argv"
+    tmp.mkdir(exist_ok=True)
+    (tmp / "file").write_text("x")
+    argv = [w.format(tmp=tmp) if "{tmp}" in w else w for w in words]
+    parser = arguments.build_parser()
+    try:
+        request = arguments.validate(parser.parse_args(argv))
+    except SystemExit as exc:  # argparse's own refusal: status 2 (or 0 for --help)
+        assert exc.code in (0, 2)
+    except arguments.UsageError as exc:
+        assert str(exc)
+    else:
+        engine.check_settings(request.options.settings)
+        assert request.jobs >= 1 and files.folder_problem(request.output_dir) is None

@@ -31,9 +31,10 @@ def test_blender_free_modules_import_without_bpy():
     ("argv", "message"),
     [
         (["--jobs", "0"], "--jobs must be at least 1"),
-        (["--threshold", "0"], "--threshold must be positive"),
-        (["--threshold", "nan"], "--threshold must be positive"),
-        (["--max-interval", "-1"], "--max-interval must be positive"),
+        (["--threshold", "0"], "--threshold: threshold must be a number above 0 and at most"),
+        (["--threshold", "nan"], "--threshold: threshold must be a number above 0 and at most"),
+        (["--max-interval", "-1"], "--max-interval: max_interval must be a number above 0 and at most"),
+        (["--max-interval", "inf"], "--max-interval: max_interval must be a number above 0 and at most"),
     ],
 )
 def test_bad_option_values_are_refused(tmp_path, argv, message):

@@ -15,10 +15,12 @@ from pathlib import Path
 
 from ..core import engine
 from ..core.chains import Chain
-from . import report
+from . import files, report
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 PROG = "twist_refiner/batch.py"
+SETTING_OPTIONS = {"threshold": "--threshold", "max_interval": "--max-interval"}
+"""The engine settings (`engine.RefineSettings` fields) given as options."""
 
 
 class UsageError(Exception):
@@ -90,7 +92,7 @@ def load_chains(path: str) -> list[Chain]:
         data = data.get("chains")
     if not isinstance(data, list) or not data:
         raise UsageError(f"{path}: expected a non-empty list of chains")
-    chains = []
+    chains: list[Chain] = []
     for i, item in enumerate(data):
         if (
             not isinstance(item, dict)
@@ -101,7 +103,14 @@ def load_chains(path: str) -> list[Chain]:
         grandchild = item.get("grandchild") or None
         if grandchild is not None and not isinstance(grandchild, str):
             raise UsageError(f'{path}: chain {i + 1}: "grandchild" must be a bone name')
-        chains.append(report.chain_from_json(item))
+        chain = report.chain_from_json(item)
+        twin = next((k for k, c in enumerate(chains) if (c.parent, c.child) == (chain.parent, chain.child)), None)
+        if twin is not None:
+            # Refined twice, the second pass finds nothing left and hides what the first changed.
+            raise UsageError(
+                f"{path}: chain {i + 1} ({chain.parent} > {chain.child}) is listed twice (as chain {twin + 1})"
+            )
+        chains.append(chain)
     return chains
 
 
@@ -148,14 +157,20 @@ def validate(args: argparse.Namespace) -> Request:
     """Check every option's value; raises UsageError with the first problem."""
     if args.jobs < 1:
         raise UsageError("--jobs must be at least 1")
-    if not args.threshold > 0:
-        raise UsageError("--threshold must be positive")
-    if not args.max_interval > 0:
-        raise UsageError("--max-interval must be positive")
+    for name, option in SETTING_OPTIONS.items():  # the engine's own range check, one setting at a time
+        try:
+            engine.check_settings(dataclasses.replace(engine.RefineSettings(), **{name: getattr(args, name)}))
+        except ValueError as exc:
+            raise UsageError(f"{option}: {exc}") from None
     chains = None if args.chains == "auto" else load_chains(args.chains)
     output_dir = Path(args.output)
-    if output_dir.exists() and not output_dir.is_dir():
-        raise UsageError(f"--output {output_dir} is not a folder")
+    problem = files.folder_problem(output_dir)
+    if problem:
+        raise UsageError(f"--output {output_dir}: {problem}")
+    if args.report is not None:
+        problem = files.report_problem(Path(args.report))
+        if problem:
+            raise UsageError(f"--report {args.report}: {problem}")
     options = Options(
         args.threshold, args.estimator, args.max_interval, chains, args.chains, args.detect_only, args.overwrite
     )

@@ -17,7 +17,9 @@ from pathlib import Path
 
 FORMATS = {".bvh": "bvh", ".fbx": "fbx", ".blend": "blend"}
 TEMP_TAG = ".twist-tmp-"
-"""Temp outputs are hidden files `.NAME.twist-tmp-PID-XXXX.EXT` beside the final output."""
+"""Temp outputs are hidden files `.twist-tmp-PID-XXXXXXXX.EXT` beside the final output: short, so
+the longest legal output name still has a temp name, and tagged with the writer's process id,
+so a later run can tell a dead run's leftovers from a live one's."""
 
 
 @dataclass(frozen=True)
@@ -31,27 +33,72 @@ class Item:
 
 
 def collect(inputs: list[str], output_dir: Path, recursive: bool) -> list[Item]:
-    """The files to process, in a stable order, with their output paths and early problems."""
+    """The files to process, in a stable order, with their output paths and early problems.
+
+    Folders are walked without entering the output folder, so outputs are never read again
+    as inputs; an input that is (or links to) any item's output is refused.
+    """
     items: list[Item] = []
     seen_outputs: dict[str, str] = {}
     for raw in inputs:
         for src, dst in _input_pairs(Path(raw), output_dir, recursive):
             problem = _problem(src, dst)
-            key = os.path.normcase(os.path.abspath(dst))
+            key = _key(dst)
             if problem is None and key in seen_outputs:
                 problem = f"{seen_outputs[key]} is already written to {dst}"
             seen_outputs.setdefault(key, str(src))
             items.append(Item(str(src), str(dst), FORMATS.get(src.suffix.lower()), problem))
-    return items
+    return [_refuse_outputs_as_inputs(item, seen_outputs) for item in items]
+
+
+def _key(path: Path) -> str:
+    return os.path.normcase(os.path.realpath(path))
+
+
+def _refuse_outputs_as_inputs(item: Item, outputs: dict[str, str]) -> Item:
+    writer = outputs.get(_key(Path(item.input)))
+    if writer is not None and writer != item.input:  # also before that output exists (a dangling link)
+        problem = f"it is the output of {writer} in this run (a link to it?); not read after it is written"
+        return Item(item.input, item.output, item.format, problem)
+    return item
 
 
 def _input_pairs(path: Path, output_dir: Path, recursive: bool) -> list[tuple[Path, Path]]:
     """(input, output) for a file argument, or for each supported file of a folder argument."""
     if not path.is_dir():
         return [(path, output_dir / path.name)]
-    pattern = path.rglob("*") if recursive else path.glob("*")
-    found = sorted(p for p in pattern if p.is_file() and p.suffix.lower() in FORMATS and TEMP_TAG not in p.name)
+    skip = _key(output_dir)
+    found = []
+    for folder, subfolders, names in os.walk(path):
+        subfolders[:] = sorted(d for d in subfolders if recursive and _key(Path(folder, d)) != skip)
+        found += [Path(folder, n) for n in names if n.lower().endswith(tuple(FORMATS)) and TEMP_TAG not in n]
+    found = sorted(p for p in found if p.is_file())
     return [(p, output_dir / p.relative_to(path)) for p in found]
+
+
+def folder_problem(folder: Path) -> str | None:
+    """Why `folder` cannot be (or be made) a folder to write in, found without creating it."""
+    if folder.exists():
+        return None if folder.is_dir() else "is not a folder"
+    existing = next(p for p in folder.absolute().parents if p.exists())
+    return None if existing.is_dir() else f"lies under {existing}, which is not a folder"
+
+
+def report_problem(path: Path) -> str | None:
+    """Why the report cannot be written to `path`: tried with a scratch file before any work."""
+    if path.is_dir():
+        return "is a folder; give a file name"
+    problem = folder_problem(path.parent)
+    if problem:
+        return f"its folder {problem}"
+    existing = next(p for p in (path.parent.absolute(), *path.parent.absolute().parents) if p.exists())
+    try:
+        fd, scratch = tempfile.mkstemp(prefix=TEMP_TAG, dir=existing)
+    except OSError as exc:
+        return f"cannot be written ({exc.strerror})"
+    os.close(fd)
+    os.unlink(scratch)
+    return None
 
 
 def _problem(src: Path, dst: Path) -> str | None:
@@ -81,9 +128,7 @@ os.umask(_UMASK)
 
 def temp_path(output: Path) -> Path:
     """A fresh hidden temp file beside `output` (same folder, so the rename is atomic)."""
-    fd, name = tempfile.mkstemp(
-        prefix=f".{output.stem}{TEMP_TAG}{os.getpid()}-", suffix=output.suffix, dir=output.parent
-    )
+    fd, name = tempfile.mkstemp(prefix=f"{TEMP_TAG}{os.getpid()}-", suffix=output.suffix, dir=output.parent)
     os.close(fd)
     os.chmod(name, 0o666 & ~_UMASK)  # mkstemp makes it private; outputs get the usual mode
     return Path(name)
@@ -109,15 +154,32 @@ def write_json_atomic(path: Path, data: dict) -> None:
         os.replace(tmp, path)
 
 
-def remove_temps(items: list[Item], pids: list[int]) -> None:
-    """Remove temp outputs that killed workers could not clean up themselves."""
+def remove_temps(items: list[Item], pids: list[int] | None = None) -> None:
+    """Remove temp outputs in the items' output folders: those of `pids` (workers that were
+    killed), or with no pids, those whose writer is no longer running (a killed run's)."""
     for folder in {Path(it.output).parent for it in items}:
         if not folder.is_dir():
             continue
-        for pid in pids:
-            for path in folder.glob(f".*{TEMP_TAG}{pid}-*"):
+        for path in folder.glob(f"{TEMP_TAG}*"):
+            pid = _writer(path)
+            if pid is not None and (pid in pids if pids is not None else not _running(pid)):
                 with contextlib.suppress(OSError):
                     path.unlink()
+
+
+def _writer(path: Path) -> int | None:
+    head = path.name[len(TEMP_TAG) :].split("-", 1)[0]
+    return int(head) if head.isdigit() else None
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # someone else's process
+        return True
+    return True
 
 
 class FileError(Exception):

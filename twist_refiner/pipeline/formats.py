@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -64,10 +65,17 @@ def quiet():
         os.close(saved)
 
 
+_CAUSE = re.compile(r"^\w+(?:Error|Exception)\b")
+"""A Python exception line ("ValueError: cannot convert float NaN to integer")."""
+
+
 def blender_message(exc: BaseException) -> str:
-    """The last line of what Blender put in an exception (its operators add a location first)."""
-    text = str(exc).strip().splitlines()
-    return text[-1] if text else type(exc).__name__
+    """The line that says why, from what Blender put in an exception: an operator's error
+    carries the importer's whole traceback and then its own "Location: .../ops.py:109"."""
+    lines = [line.strip() for line in str(exc).splitlines()]
+    lines = [line for line in lines if line and not line.startswith("Location:")]
+    causes = [line for line in lines if _CAUSE.match(line)]
+    return (causes or lines or [type(exc).__name__])[-1]
 
 
 # --- Reading -----------------------------------------------------------------------------
@@ -88,13 +96,14 @@ def _read_blend(path: str) -> None:
         raise FileError(f"cannot open the .blend: {blender_message(exc)}") from None
 
 
-def _empty_file() -> None:
+def empty_file() -> None:
+    """Load the empty factory file (each input starts from it, and the run ends with it)."""
     with quiet():
         bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
 
 
 def _read_bvh(path: str) -> core_bvh.BVH:
-    _empty_file()
+    empty_file()
     try:
         clip = core_bvh.read(path)
     except (core_bvh.BVHError, OSError) as exc:
@@ -106,7 +115,7 @@ def _read_bvh(path: str) -> core_bvh.BVH:
 
 
 def _read_fbx(path: str) -> None:
-    _empty_file()
+    empty_file()
     _run_importer("FBX", lambda: bpy.ops.import_scene.fbx(filepath=path, use_custom_props=True, use_anim=True))
 
 
@@ -128,17 +137,13 @@ _READERS: dict[str, Callable[[str], core_bvh.BVH | None]] = {
 
 
 def armatures() -> list[bpy.types.Object]:
-    """Armature objects with an assigned action, one per action (a shared action is refined once)."""
-    seen = set()
-    out = []
+    """Armature objects with an assigned action, one per set of F-curves (action and slot): an
+    action shared by several armatures is refined once (see `rig.shared_rest_problem`)."""
+    out: list[bpy.types.Object] = []
     for obj in sorted(bpy.data.objects, key=lambda o: o.name):
-        if not checks.is_armature(obj):
-            continue
-        action, _slot = anim_io.assigned_action(obj)
-        if action is None or action.name in seen:
-            continue
-        seen.add(action.name)
-        out.append(obj)
+        has_action = checks.is_armature(obj) and anim_io.assigned_action(obj)[0] is not None
+        if has_action and not any(other in out for other in anim_io.sharing_objects(obj)):
+            out.append(obj)
     return out
 
 

@@ -12,19 +12,28 @@ import contextlib
 import json
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from .arguments import EXIT_OK, Options
+from .arguments import EXIT_INTERRUPTED, EXIT_OK, Options
 from .files import Item, remove_temps
 from .report import FileRecord
 
 WORKER_FLAG = "--twist-refiner-worker"
 """`batch.py -- --twist-refiner-worker JOB.json`: how the parent starts a worker (internal)."""
+
+EXIT_GRACE = 20.0
+"""Seconds a worker that has reported every file of its share gets to exit before it is killed
+(Blender's module can hang in its own teardown; nothing of the worker's is lost by then)."""
+
+PARENT_POLL = 0.5
+"""Seconds between a worker's checks that its parent is still there."""
 
 Emit = Callable[[int, FileRecord], None]
 """`emit(index, record)`: called in the parent as each file finishes."""
@@ -49,6 +58,16 @@ class _Worker:
     partial: Path  # JSON lines: {"index": i, "record": {...}} per finished file
     log: Path
     read: int = 0  # lines of `partial` already taken
+    done_at: float | None = None  # when the last record of its share came in
+
+    def watch(self) -> None:
+        """Kill a worker that has reported its whole share and still has not exited."""
+        if self.read < len(self.share) or self.proc.poll() is not None:
+            return
+        if self.done_at is None:
+            self.done_at = time.monotonic()
+        elif time.monotonic() - self.done_at > EXIT_GRACE:
+            self.proc.kill()
 
     def take_finished(self, records: list[FileRecord | None], emit: Emit) -> None:
         """Take the records written since the last call."""
@@ -81,6 +100,7 @@ def _start(workdir: Path, n: int, share: list[int], items: list[Item], options: 
                 "indices": share,
                 "options": options.to_json(),
                 "partial": str(partial),
+                "parent": os.getpid(),
             }
         )
     )
@@ -100,6 +120,7 @@ def run_parallel(items: list[Item], options: Options, jobs: int, command: list[s
         while any(w.proc.poll() is None for w in workers):
             for w in workers:
                 w.take_finished(records, emit)
+                w.watch()
             time.sleep(0.2)
         for w in workers:
             w.take_finished(records, emit)
@@ -124,9 +145,24 @@ def run_parallel(items: list[Item], options: Options, jobs: int, command: list[s
         shutil.rmtree(workdir, ignore_errors=True)
 
 
+def _stop_with_parent(parent: int) -> None:
+    """SIGTERM this worker (it cleans up and stops, as on Ctrl-C) once its parent is gone, even
+    killed with SIGKILL: a watcher thread sees the worker handed to another parent process."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(EXIT_GRACE)  # stuck in Blender's C code: end without it (the next run removes the temp)
+        os._exit(EXIT_INTERRUPTED)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
 def run_worker(job_path: str, process: Callable[[Item, Options], FileRecord]) -> int:
     """Process a share of the files, appending one JSON line per file to the partial report."""
     job = json.loads(Path(job_path).read_text())
+    _stop_with_parent(job["parent"])
     options = Options.from_json(job["options"])
     with open(job["partial"], "a", encoding="utf-8") as out:
         for index, data in zip(job["indices"], job["items"], strict=True):

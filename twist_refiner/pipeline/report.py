@@ -165,6 +165,22 @@ class FileRecord:
         """A file refused before any work (or whose worker died), with the reason."""
         return cls(input, format, error=error)
 
+    @classmethod
+    def interrupted(cls, input: str, format: str | None) -> FileRecord:
+        """A file the run did not get to finish because it was interrupted."""
+        return cls(input, format, status="interrupted", error="the run was interrupted before this file was done")
+
+    def nothing_written(self) -> None:
+        """A file that failed after refining: nothing it found was written, so nothing is
+        reported as corrected or changed (the intervals stay, as found)."""
+        self.output = None
+        self.counts.corrected = self.counts.bones_changed = 0
+        self.intervals = [dataclasses.replace(iv, corrected=False) for iv in self.intervals]
+        for entry in self.armatures:
+            if entry.intervals is not None:
+                entry.intervals = [dataclasses.replace(iv, corrected=False) for iv in entry.intervals]
+                entry.bones_changed = []
+
     def to_json(self) -> dict:
         out = {
             "input": self.input,
@@ -227,8 +243,9 @@ def progress_line(done: int, total: int, record: FileRecord) -> str:
     return f"[{done}/{total}] {name}: {what} ({record.seconds.total:.1f} s)"
 
 
-def summarize(records: list[FileRecord], wall: float) -> dict:
-    """The run's totals; rates over the wall-clock time of the whole run."""
+def summarize(records: list[FileRecord], wall: float, interrupted: bool = False) -> dict:
+    """The run's totals; rates over the wall-clock time of the whole run. Corrections count
+    only from files that were written."""
     ok = [r for r in records if r.status == "ok"]
     frames = sum(r.counts.frames for r in ok)
     per_file = [r.seconds.to_json() for r in records]
@@ -237,8 +254,9 @@ def summarize(records: list[FileRecord], wall: float) -> dict:
         "ok": len(ok),
         "error": sum(r.status == "error" for r in records),
         "skipped": sum(r.status == "skipped" for r in records),
+        "interrupted": interrupted,
         "intervals": sum(r.counts.intervals for r in records),
-        "corrected": sum(r.counts.corrected for r in records),
+        "corrected": sum(r.counts.corrected for r in ok),
         "frames": frames,
         "seconds": {k: round(sum(s[k] for s in per_file), 3) for k in SECONDS_KEYS},
         "wall_seconds": round(wall, 3),

@@ -11,17 +11,20 @@ way a `--python` script sets Blender's exit status), and `cli_command` for
 from __future__ import annotations
 
 import contextlib
+import os
+import shutil
 import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import NoReturn
 
 import bpy
 
 from .. import CLI_ID
-from . import arguments, files, job, pool, report
+from . import arguments, files, formats, job, pool, report
 from .arguments import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 
 SCRIPT = Path(__file__).resolve().parent.parent / "batch.py"
@@ -53,7 +56,11 @@ def _interrupts_raise() -> Iterator[None]:
 
 
 def run(argv: list[str], prog: str = arguments.PROG) -> int:
-    """The batch command: parse `argv` (the arguments after `--`), process, report."""
+    """The batch command: parse `argv` (the arguments after `--`), process, report.
+
+    Ends with the empty factory file loaded, so what Blender does at exit never depends on
+    the last input (a .blend with a Python driver makes 4.5's module hang in its teardown).
+    """
     job.interrupted.clear()
     try:
         with _interrupts_raise():
@@ -63,6 +70,8 @@ def run(argv: list[str], prog: str = arguments.PROG) -> int:
     except KeyboardInterrupt:
         print("Interrupted: no partial output files were left.", file=sys.stderr)
         return EXIT_INTERRUPTED
+    finally:
+        formats.empty_file()
 
 
 def _run(argv: list[str], prog: str) -> int:
@@ -83,25 +92,34 @@ def _run(argv: list[str], prog: str) -> int:
 
 
 def _process_all(request: arguments.Request, items: list[files.Item]) -> int:
-    """Process the items, print a line per file and the totals; write the report."""
-    total = len(items)
-    done = [0]
+    """Process the items, print a line per file and the totals; write the report, also when
+    interrupted (the files not done are listed as such)."""
+    finished: dict[int, report.FileRecord] = {}
 
     def emit(index: int, record: report.FileRecord) -> None:
-        done[0] += 1
-        print(report.progress_line(done[0], total, record), flush=True)
+        finished[index] = record
+        print(report.progress_line(len(finished), len(items), record), flush=True)
 
     t0 = time.perf_counter()
-    jobs = min(request.jobs, total)
-    if jobs > 1:
-        records = pool.run_parallel(items, request.options, jobs, _worker_command(), emit)
-    else:
-        records = []
-        for i, item in enumerate(items):
-            records.append(job.process(item, request.options))
-            emit(i, records[-1])
-    wall = time.perf_counter() - t0
-    summary = report.summarize(records, wall)
+    jobs = min(request.jobs, len(items))
+    if not request.options.detect_only:
+        files.remove_temps(items)  # a killed run's leftovers
+    try:
+        if jobs > 1:
+            pool.run_parallel(items, request.options, jobs, _worker_command(), emit)
+        else:
+            for i, item in enumerate(items):
+                emit(i, job.process(item, request.options))
+    except KeyboardInterrupt:
+        _finish(request, items, finished, jobs, time.perf_counter() - t0, interrupted=True)
+        raise
+    return _finish(request, items, finished, jobs, time.perf_counter() - t0, interrupted=False)
+
+
+def _finish(request, items, finished, jobs: int, wall: float, *, interrupted: bool) -> int:
+    """Write the report and the last line; the exit status of a run that was not interrupted."""
+    records = [finished.get(i) or report.FileRecord.interrupted(it.input, it.format) for i, it in enumerate(items)]
+    summary = report.summarize(records, wall, interrupted=interrupted)
     if request.report:
         settings = {
             **request.options.to_json(),
@@ -160,6 +178,18 @@ def main_from_script() -> int:
                 unregister()
 
     return _no_traceback(main, arguments.PROG)
+
+
+def exit_now(status: int) -> NoReturn:
+    """End the script's process with `status`, without Blender's teardown (which can hang);
+    the one thing that teardown does for us, removing its session temp folder, is done here."""
+    session = Path(bpy.app.tempdir)
+    if session.name.startswith("blender_"):
+        shutil.rmtree(session, ignore_errors=True)
+    with contextlib.suppress(Exception):
+        sys.stdout.flush()
+        sys.stderr.flush()
+    os._exit(status)
 
 
 def cli_command(argv: list[str]) -> int:
