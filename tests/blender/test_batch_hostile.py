@@ -299,11 +299,11 @@ def test_an_interrupted_run_writes_its_report(tmp_path):
     try:
         assert proc.stdout.readline().startswith("[1/4]")
         proc.send_signal(signal.SIGINT)
-        proc.communicate(timeout=60)
+        rest, _err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 130
+    assert proc.returncode == 130 and "Interrupted: " in rest
     data = report_of(report)
     assert data["summary"]["interrupted"] is True
     statuses = {Path(r["input"]).name: r["status"] for r in data["files"]}

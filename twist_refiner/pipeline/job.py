@@ -30,6 +30,7 @@ NO_CHAINS = "no recognizable joint chains (bone names unknown; pass --chains FIL
 
 def process(item: Item, options: Options) -> FileRecord:
     """Process one file; returns its report record. Never raises for a bad file."""
+    _reraise_interrupt()  # an interrupt that Blender swallowed (raised inside one of its handlers)
     t_start = time.perf_counter()
     record = FileRecord(item.input, item.format)
     try:

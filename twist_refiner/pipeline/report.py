@@ -269,7 +269,7 @@ def done_line(summary: dict, wall: float, report_path: str | None) -> str:
     """The last line of a run."""
     s = summary
     return (
-        f"Done: {s['ok']} ok, {s['error']} failed, {s['skipped']} skipped of {s['files']} file(s); "
+        f"{'Interrupted' if s['interrupted'] else 'Done'}: {s['ok']} ok, {s['error']} failed, {s['skipped']} skipped of {s['files']} file(s); "
         f"{s['intervals']} interval(s) flagged, {s['corrected']} corrected; "
         f"{s['frames']} frames in {wall:.1f} s ({s['files_per_second']} files/s, {s['frames_per_second']} frames/s)"
         + (f"; report: {report_path}" if report_path else "")
