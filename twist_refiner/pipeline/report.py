@@ -268,8 +268,9 @@ def summarize(records: list[FileRecord], wall: float, interrupted: bool = False)
 def done_line(summary: dict, wall: float, report_path: str | None) -> str:
     """The last line of a run."""
     s = summary
+    word = "Interrupted" if s["interrupted"] else "Done"
     return (
-        f"{'Interrupted' if s['interrupted'] else 'Done'}: {s['ok']} ok, {s['error']} failed, {s['skipped']} skipped of {s['files']} file(s); "
+        f"{word}: {s['ok']} ok, {s['error']} failed, {s['skipped']} skipped of {s['files']} file(s); "
         f"{s['intervals']} interval(s) flagged, {s['corrected']} corrected; "
         f"{s['frames']} frames in {wall:.1f} s ({s['files_per_second']} files/s, {s['frames_per_second']} frames/s)"
         + (f"; report: {report_path}" if report_path else "")
