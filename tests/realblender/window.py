@@ -250,27 +250,42 @@ class WindowSession:
     def button_at(self, at: Point) -> str:
         """The Python command of the operator button under `at` ("" if none): Ctrl+C over an
         operator button copies it to the clipboard."""
-        self.call("set_clipboard('')")
-        self.key("ctrl+c", at=at, settle=0.05)
-        return self.call("result = clipboard()")
+        self.key("ctrl+c", at=at, settle=0)
+        return self.call("result = clipboard()\nset_clipboard('')")
 
     def scan(self, space_type: str, fx: float, step: int = 10, region_type: str = "UI") -> Iterator[tuple[Point, str]]:
         """Hover down a region at fraction `fx` of its width, top to bottom, `step` pixels apart;
         yields each point and the operator command found there."""
+        self.call("set_clipboard('')")
         region = self.region(space_type, region_type)
         x = region["x"] + fx * region["width"]
         for y in range(region["y"] + region["height"] - step // 2, region["y"], -step):
             at = self.to_screen(x, y)
             yield at, self.button_at(at)
 
-    def find_button(self, space_type: str, command: str, fx: float = 0.3, region_type: str = "UI") -> Point:
-        """Where the operator button whose Python command contains `command` is, in a region."""
+    def scroll(self, space_type: str, clicks: int, region_type: str = "UI") -> None:
+        """Turn the mouse wheel over a region: positive scrolls its content up (shows what is below)."""
+        at = self.region_point(self.region(space_type, region_type), 0.5, 0.5)
+        self.move(at)
+        self.xdotool("click", "--repeat", abs(clicks), "--delay", 20, 5 if clicks > 0 else 4)
+        self.settle(0.2)
+
+    def find_button(self, space_type: str, command: str, fx: float = 0.3, region_type: str = "UI",
+                    pages: int = 4) -> Point:  # fmt: skip
+        """Where the operator button whose Python command contains `command` is, in a region:
+        looked for in what the region shows, then from its top down, a few wheel turns at a time
+        (a sidebar taller than the window scrolls)."""
         seen = []
-        for at, found in self.scan(space_type, fx, region_type=region_type):
-            if command in found:
-                return at
-            if found and found not in seen:
-                seen.append(found)
+        for page in range(pages + 2):
+            if page == 1:
+                self.scroll(space_type, -40, region_type)
+            elif page > 1:
+                self.scroll(space_type, 8, region_type)
+            for at, found in self.scan(space_type, fx, region_type=region_type):
+                if command in found:
+                    return at
+                if found and found not in seen:
+                    seen.append(found)
         raise WindowError(f"no button '{command}' in the {space_type} {region_type} region at {fx}; saw {seen}")
 
     def open_sidebar(self, space_type: str) -> None:
