@@ -146,7 +146,6 @@ def blender(request) -> Blender:
 def test_binary_reports_its_version(blender: Blender, tmp_path: Path):
     done = blender.run("--version", home=tmp_path)
     assert done.returncode == 0, no_traceback(done)
-    no_traceback(done)
     version = version_of(done.stdout)
     assert tuple(map(int, version.split("."))) >= (4, 2, 0)
     if blender.expected_version:
