@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import bpy
 
-from . import anim_io, original, rig_chains
+from . import anim_io, original, rig, rig_chains
 
 SELECT_ARMATURE = "Select an armature"
 
@@ -54,9 +54,10 @@ def run_problem(context: bpy.types.Context) -> str | None:
     problem = object_problem(obj)
     if problem:
         return problem
-    if not rig_chains.chains_for_object(obj):
+    chains = rig_chains.chains_for_object(obj)
+    if not chains:
         return "No joint chains: add or detect them under Chains"
-    return None
+    return rig.shared_rest_problem(obj, anim_io.sharing_objects(obj), list(chains))
 
 
 def chain_edit_problem(context: bpy.types.Context, *, needs_chains: bool = False) -> str | None:

@@ -15,7 +15,7 @@ import bpy
 import numpy as np
 from bpy.props import EnumProperty
 
-from . import anim_io, checks, menus, original, refine, rig, rig_chains
+from . import anim_io, checks, menus, original, overrides, refine, rig, rig_chains
 from .core import outcome
 from .text import plural
 
@@ -243,7 +243,10 @@ class TwistMainPanel(_TwistPanel):
             draw_compare(layout, playing_original=shown is not action)
         if reason is not None:
             wrapped_label(layout, context, reason, icon="ERROR")
-        elif action is not None:
+            return
+        for note in overrides.notes(obj, rig_chains.chains_for_object(obj))[:MAX_WARNINGS]:
+            wrapped_label(layout, context, note, icon="ERROR")  # said before a run changes anything
+        if action is not None:
             res = action.twist_refiner_results
             if res.advice:
                 wrapped_label(layout.box(), context, res.advice, icon="ERROR")

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from . import action_data, anim_io, checks, original, results, rig, rig_chains
+from . import action_data, anim_io, checks, original, overrides, results, rig, rig_chains
 from .core import blend, engine, outcome, rate_advice
 from .core.chains import Chain
 from .errors import TwistError
@@ -114,6 +114,7 @@ def refine_object(
             report({"WARNING"}, msg)
 
     target = _validate(obj, scene, frame_range, chains)
+    _say_what_follows(target, warn)
     samples = _samples(target, _usable_chains(target, detect_only, warn, warnings), detect_only, warn)
     found = _detect(target, samples, scene, settings, detect_only, progress, warn)
     bones_changed: list[str] = []
@@ -159,6 +160,16 @@ def _validate(obj: bpy.types.Object, scene: bpy.types.Scene, frame_range: str, c
     return _Target(obj, action, channels, limits, chains)
 
 
+def _say_what_follows(target: _Target, warn: Warn) -> None:
+    """Refuse an action shared with an armature of another rest pose; say what else the
+    correction moves: the armatures sharing the action, what follows the chain bones."""
+    problem = rig.shared_rest_problem(target.obj, anim_io.sharing_objects(target.obj), target.chains)
+    if problem:
+        raise RefineError(problem)
+    for note in filter(None, [overrides.sharing_note(target.obj), *overrides.followers(target.obj, target.chains)]):
+        warn(note)
+
+
 def _usable_chains(
     target: _Target, detect_only: bool, warn: Warn, warnings: list[str]
 ) -> tuple[list[Chain], dict[Chain, engine.ChainGeometry], dict[str, action_data.BoneKeys | None]]:
@@ -166,6 +177,10 @@ def _usable_chains(
     is said why. Raises RefineError when none is left."""
     obj, action = target.obj, target.action
     chains, geometries = _chains_with_geometry(obj.data, target.chains, warn)
+    overridden = overrides.chain_overrides(obj, chains)
+    for chain, reason in overridden.items():
+        warn(_skip(chain, reason))
+    chains = [c for c in chains if c not in overridden]
     keys, used, unkeyed = _read_chain_keys(obj, target.channels, chains, target.limits, warn)
     if not used:
         if chains and len(unkeyed) == len(chains):

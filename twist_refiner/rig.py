@@ -98,20 +98,28 @@ def chain_geometries(armature: bpy.types.Armature, chains: list[Chain]) -> dict[
 
 
 def shared_rest_problem(obj: bpy.types.Object, sharers: list[bpy.types.Object], chains: list[Chain]) -> str | None:
-    """Why refining `obj`'s action would be wrong for armatures that share it, or None.
+    """Why refining `obj`'s action would be wrong for the objects that share it, or None.
 
     The correction is computed from one armature's rest geometry; another armature animated by
     the same keys gets it too, which is right only where its chains have the same rest geometry.
+    Chains that are not valid on `obj` itself are left to the chain checks.
     """
-    mine = chain_geometries(obj.data, chains)
+    mine = {}
+    for chain in chains:
+        try:
+            mine[chain] = chain_geometry(obj.data, chain)
+        except RigError:
+            continue
     for other in sharers:
         try:
-            theirs = chain_geometries(other.data, chains) if other.type == "ARMATURE" else None
+            same = other.type == "ARMATURE" and all(
+                _same_geometry(geometry, chain_geometry(other.data, chain)) for chain, geometry in mine.items()
+            )
         except RigError:
-            theirs = None
-        if theirs is None or not all(_same_geometry(mine[c], theirs[c]) for c in chains):
+            same = False
+        if not same:
             return (
-                f'its action is shared with "{other.name}", whose rest pose differs: a correction right for '
+                f'Its action is shared with "{other.name}", whose rest pose differs: a correction right for '
                 f'"{obj.name}" would twist "{other.name}"; give each armature its own action'
             )
     return None

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import bpy
 
-from .. import action_data, anim_io, refine, rig, rig_chains
+from .. import action_data, anim_io, refine, rig_chains
 from ..core import bvh as core_bvh
 from ..errors import TwistError
 from . import formats
@@ -107,18 +107,6 @@ def _refine_armatures(
             entry.skipped = NO_CHAINS
             continue
         entry.chains = chains
-        sharers = anim_io.sharing_objects(obj)
-        try:
-            entry.skipped = rig.shared_rest_problem(obj, sharers, chains)
-        except rig.RigError as exc:
-            entry.skipped = str(exc)
-        if entry.skipped:
-            continue
-        if sharers:
-            names = ", ".join(f'"{o.name}"' for o in sharers)
-            record.warnings.append(
-                f'"{obj.name}": its action is shared with {names} (same rest pose): refined once, for all'
-            )
         if clip is not None and not options.detect_only:
             before = formats.read_rotations(obj, formats.bvh_joint_bones(obj, clip))
         try:
