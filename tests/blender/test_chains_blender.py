@@ -7,7 +7,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from tests.core.test_chains import CMU, FAMILIES, expected_chains, humanoid_bones  # noqa: E402
+from tests.core.helpers import CMU, FAMILIES, expected_chains, humanoid_bones  # noqa: E402
 from twist_refiner import rig_chains  # noqa: E402
 from twist_refiner.core.chains import Chain  # noqa: E402
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tests.core.test_engine import GEOMETRY, child_global, inject, limb_motion
+from tests.core.helpers import GEOMETRY, child_global, inject, limb_motion
 from twist_refiner.core import blend, engine, metrics
 from twist_refiner.core.chains import Chain
 

@@ -8,45 +8,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tests.core.helpers import AXIS, GEOMETRY, child_global, inject, limb_motion
 from twist_refiner.core import engine, metrics, synthetic
 from twist_refiner.core import quaternion as Q
 from twist_refiner.core.chains import Chain
-
-AXIS = np.array([0.0, 1.0, 0.0])
-REST = Q.from_axis_angle([0.0, 0.0, 1.0], np.radians(10.0))  # child rest slightly off the parent's
-GEOMETRY = engine.ChainGeometry(AXIS, REST, np.array([0.0, 1.0, 0.0]))
-
-
-def limb_motion(seconds: float, fps: float, seed: int = 0, twist_speed: float = 0.0, child_twist: float = 0.0):
-    """A smooth arm-like motion: parent swings and twists, child bends like an elbow.
-
-    twist_speed adds a steady intended parent twist (degrees per second); child_twist adds
-    a natural child twist about its own axis (peak degrees).
-    """
-    rng = np.random.default_rng(seed)
-    n = round(seconds * fps)
-    t = np.arange(n) / fps
-    swing = synthetic.smooth_noise(n, fps, rng, 60.0)
-    swing_dir = np.stack((np.cos(0.3 * t), np.zeros(n), np.sin(0.3 * t)), axis=1)
-    twist = synthetic.smooth_noise(n, fps, rng, 40.0) + np.radians(twist_speed) * t
-    parent = Q.multiply(Q.from_axis_angle(swing_dir, swing), Q.from_axis_angle(AXIS, twist))
-    bend = np.abs(synthetic.smooth_noise(n, fps, rng, 70.0)) + np.radians(5.0)
-    child = Q.from_axis_angle([1.0, 0.0, 0.0], bend)
-    if child_twist:
-        child = Q.multiply(child, Q.from_axis_angle(AXIS, synthetic.smooth_noise(n, fps, rng, child_twist)))
-    return parent, child
-
-
-def inject(parent, child, intervals):
-    """intervals: (first, last, degrees)."""
-    offset = np.zeros(len(parent))
-    for first, last, deg in intervals:
-        offset[first : last + 1] = np.radians(deg)
-    return engine.add_twist(parent, child, GEOMETRY, offset)
-
-
-def child_global(parent, child, geometry=GEOMETRY):
-    return Q.multiply(Q.multiply(parent, geometry.child_rest), child)
 
 
 def refine(parent, child, fps=120.0, **kw):

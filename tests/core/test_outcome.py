@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from tests.core.test_engine import GEOMETRY, inject, limb_motion
+from tests.core.helpers import GEOMETRY, inject, limb_motion
 from twist_refiner.core import engine, outcome, rate_advice
 from twist_refiner.core.chains import Chain
 

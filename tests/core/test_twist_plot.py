@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tests.core.test_engine import GEOMETRY, inject, limb_motion
+from tests.core.helpers import GEOMETRY, inject, limb_motion
 from twist_refiner.core import twist_plot
 
 
