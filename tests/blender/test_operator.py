@@ -16,99 +16,24 @@ import pytest
 bpy = pytest.importorskip("bpy")
 mathutils = pytest.importorskip("mathutils")
 
-from twist_refiner import anim_io, rig, rig_chains  # noqa: E402
+from tests.blender.helpers import (  # noqa: E402
+    ARM,
+    LEG,
+    assert_same,
+    bone_quats,
+    inject,
+    read_values,
+    rotation_curves,
+    snapshot,
+    to_quats,
+)
+from twist_refiner import anim_io, rig_chains  # noqa: E402
 from twist_refiner.core import engine  # noqa: E402
 from twist_refiner.core import quaternion as Q  # noqa: E402
 from twist_refiner.core.chains import Chain  # noqa: E402
 
-ARM = Chain("LeftArm", "LeftForeArm", "LeftHand")
-LEG = Chain("RightUpLeg", "RightLeg", "RightFoot")
 INJECTED = {ARM: (30, 45, 100.0), LEG: (70, 80, -60.0)}
 """chain -> (first frame, last frame, degrees) of the twist error put into the clip."""
-
-PROPS = {"QUATERNION": ("rotation_quaternion", 4), "AXIS_ANGLE": ("rotation_axis_angle", 4)}
-
-
-def rotation_curves(obj, name: str) -> list:
-    pb = obj.pose.bones[name]
-    prop, n = PROPS.get(pb.rotation_mode, ("rotation_euler", 3))
-    channels = anim_io.channels_for(obj)
-    return [channels.find(pb.path_from_id(prop), i) for i in range(n)]
-
-
-def read_values(obj, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """(frames, (T, n) channel values) of a bone keyed on the same frames in every channel."""
-    cos = []
-    for fc in rotation_curves(obj, name):
-        co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
-        fc.keyframe_points.foreach_get("co", co)
-        cos.append(co.reshape(-1, 2))
-    return cos[0][:, 0].astype(float), np.stack([c[:, 1] for c in cos], axis=1).astype(float)
-
-
-def to_quats(mode: str, values: np.ndarray) -> np.ndarray:
-    if mode == "QUATERNION":
-        return Q.normalize(values)
-    if mode == "AXIS_ANGLE":
-        return np.array([mathutils.Quaternion(v[1:], v[0]) for v in values])
-    return np.array([mathutils.Euler(v, mode).to_quaternion() for v in values])
-
-
-def bone_quats(obj, name: str) -> tuple[np.ndarray, np.ndarray]:
-    frames, values = read_values(obj, name)
-    return frames, to_quats(obj.pose.bones[name].rotation_mode, values)
-
-
-def write_quats(obj, name: str, q: np.ndarray, rows: np.ndarray) -> None:
-    """Set the bone's keys on `rows` to rotations q[rows] (continuous with the old keys)."""
-    mode = obj.pose.bones[name].rotation_mode
-    _frames, values = read_values(obj, name)
-    for r in np.flatnonzero(rows):
-        old = values[r]
-        if mode == "QUATERNION":
-            values[r] = q[r] if np.dot(q[r], old) >= 0 else -q[r]
-        elif mode == "AXIS_ANGLE":
-            axis, angle = mathutils.Quaternion(q[r]).to_axis_angle()
-            values[r] = (angle, *axis)
-        else:
-            values[r] = mathutils.Quaternion(q[r]).to_euler(mode, mathutils.Euler(old, mode))
-    for i, fc in enumerate(rotation_curves(obj, name)):
-        co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
-        fc.keyframe_points.foreach_get("co", co)
-        co[1::2] = values[:, i]
-        fc.keyframe_points.foreach_set("co", co)
-        fc.update()
-
-
-def inject(obj, chain: Chain, first: int, last: int, degrees: float) -> None:
-    frames, parent = bone_quats(obj, chain.parent)
-    _frames, child = bone_quats(obj, chain.child)
-    rows = (frames >= first) & (frames <= last)
-    new_parent, new_child = engine.add_twist(
-        parent, child, rig.chain_geometry(obj.data, chain), np.where(rows, np.radians(degrees), 0.0)
-    )
-    write_quats(obj, chain.parent, new_parent, rows)
-    write_quats(obj, chain.child, new_child, rows)
-
-
-def snapshot(obj) -> dict[tuple[str, int], np.ndarray]:
-    """Every key attribute that matters, of every curve of the object's action."""
-    out = {}
-    for fc in anim_io.channels_for(obj).fcurves:
-        n = len(fc.keyframe_points)
-        arrays = []
-        for attr in ("co", "handle_left", "handle_right"):
-            a = np.empty(2 * n, dtype=np.float32)
-            fc.keyframe_points.foreach_get(attr, a)
-            arrays.append(a)
-        out[(fc.data_path, fc.array_index)] = np.concatenate(arrays)
-    return out
-
-
-def assert_same(before: dict, after: dict) -> None:
-    assert before.keys() == after.keys()
-    for key in before:
-        assert np.array_equal(before[key], after[key], equal_nan=True), key
 
 
 def run(obj, *args, **props):

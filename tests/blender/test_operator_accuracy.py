@@ -14,32 +14,21 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from twist_refiner import anim_io, rig, rig_chains  # noqa: E402
+from tests.blender.helpers import read_values, rotation_curves  # noqa: E402
+from twist_refiner import rig, rig_chains  # noqa: E402
 from twist_refiner.core import metrics, synthetic  # noqa: E402
 from twist_refiner.core import quaternion as Q  # noqa: E402
 
 
-def curves(obj, name):
-    pb = obj.pose.bones[name]
-    prop, n = ("rotation_quaternion", 4) if pb.rotation_mode == "QUATERNION" else ("rotation_euler", 3)
-    channels = anim_io.channels_for(obj)
-    return [channels.find(pb.path_from_id(prop), i) for i in range(n)]
-
-
 def read(obj, name) -> np.ndarray:
-    values = []
-    for fc in curves(obj, name):
-        co = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)
-        fc.keyframe_points.foreach_get("co", co)
-        values.append(co[1::2].astype(float))
-    values = np.stack(values, axis=1)
+    _frames, values = read_values(obj, name)
     mode = obj.pose.bones[name].rotation_mode
     return Q.normalize(values) if mode == "QUATERNION" else Q.from_euler(values, mode)
 
 
 def write(obj, name, q) -> None:
     mode = obj.pose.bones[name].rotation_mode
-    fcs = curves(obj, name)
+    fcs = rotation_curves(obj, name)
     co = []
     for fc in fcs:
         a = np.empty(2 * len(fc.keyframe_points), dtype=np.float32)

@@ -8,40 +8,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from twist_refiner import action_data, anim_io, rig  # noqa: E402
-from twist_refiner.core import engine  # noqa: E402
-from twist_refiner.core import quaternion as Q  # noqa: E402
-from twist_refiner.core.chains import Chain  # noqa: E402
-
-ARM = Chain("LeftArm", "LeftForeArm", "LeftHand")
-LEG = Chain("RightUpLeg", "RightLeg", "RightFoot")
-INJECTED = {ARM: (30, 45, 60.0), LEG: (70, 80, -45.0)}
-"""chain -> (first frame, last frame, degrees) of the twist error put into the clip."""
-
-
-def bone_rotations(obj, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """(frames, (T, 4) quaternions) of a bone's rotation keys."""
-    keys = action_data.read_bone(anim_io.channels_for(obj), obj.pose.bones[name], None)
-    return keys.frames, keys.quaternions()
-
-
-def inject(obj, chain: Chain, first: int, last: int, degrees: float) -> None:
-    """Twist the parent over frames first..last and counter-rotate the child (the paper's error)."""
-    channels = anim_io.channels_for(obj)
-    pk = action_data.read_bone(channels, obj.pose.bones[chain.parent], None)
-    ck = action_data.read_bone(channels, obj.pose.bones[chain.child], None)
-    offset = np.where((pk.frames >= first) & (pk.frames <= last), np.radians(degrees), 0.0)
-    parent, child = engine.add_twist(pk.quaternions(), ck.quaternions(), rig.chain_geometry(obj.data, chain), offset)
-    action_data.apply_writes(channels, [action_data.plan_write(pk, parent), action_data.plan_write(ck, child)])
-
-
-def key_snapshot(obj) -> dict[tuple[str, int], np.ndarray]:
-    out = {}
-    for fc in anim_io.channels_for(obj).fcurves:
-        co = np.empty(len(fc.keyframe_points) * 2)
-        fc.keyframe_points.foreach_get("co", co)
-        out[(fc.data_path, fc.array_index)] = co
-    return out
+from tests.blender.helpers import ARM, INJECTED_FOR_REVIEW, LEG, bone_quats, error_degrees, snapshot  # noqa: E402
+from twist_refiner import anim_io  # noqa: E402
 
 
 def intervals_of(obj, bone: str):
@@ -53,33 +21,15 @@ def covers(iv, first: int, last: int) -> bool:
     return iv.frame_start <= first + 1 and iv.frame_end >= last - 1
 
 
-@pytest.fixture
-def twisted(import_bvh, cmu_clip):
-    """CMU 09_03 (file frames 2-121, Euler as imported) with two injected twist errors.
-
-    Returns (object, clean rotations per chain bone)."""
-    obj = import_bvh(cmu_clip("09_03"), frames=(2, 121))
-    clean = {name: bone_rotations(obj, name)[1] for chain in INJECTED for name in (chain.parent, chain.child)}
-    for chain, (first, last, degrees) in INJECTED.items():
-        inject(obj, chain, first, last, degrees)
-    return obj, clean
-
-
-def error_degrees(obj, clean, name: str, first: int, last: int) -> float:
-    frames, q = bone_rotations(obj, name)
-    inside = (frames >= first) & (frames <= last)
-    return float(np.degrees(Q.angle_between(q[inside], clean[name][inside])).max())
-
-
-def test_detect_flags_the_errors_and_changes_nothing(twisted) -> None:
-    obj, _clean = twisted
-    before = key_snapshot(obj)
+def test_detect_flags_the_errors_and_changes_nothing(twisted_clip) -> None:
+    obj, _clean = twisted_clip
+    before = snapshot(obj, ("co",))
     assert bpy.ops.anim.refine_twist(detect_only=True) == {"FINISHED"}
-    after = key_snapshot(obj)
+    after = snapshot(obj, ("co",))
     assert before.keys() == after.keys() and all(np.array_equal(before[k], after[k]) for k in before)
     res = anim_io.assigned_action(obj)[0].twist_refiner_results
     assert res.detect_only and "nothing was changed" in res.summary
-    for chain, (first, last, degrees) in INJECTED.items():
+    for chain, (first, last, degrees) in INJECTED_FOR_REVIEW.items():
         hits = [iv for _i, iv in intervals_of(obj, chain.parent) if covers(iv, first, last)]
         flagged = [(iv.bone, iv.frame_start, iv.frame_end) for iv in res.intervals]
         assert hits, f"{chain.parent} {first}-{last} not flagged: {flagged}"
@@ -87,8 +37,8 @@ def test_detect_flags_the_errors_and_changes_nothing(twisted) -> None:
         assert not hits[0].applied and hits[0].state == "PENDING"
 
 
-def test_clicking_a_row_jumps_to_the_interval_and_selects_the_bone(twisted) -> None:
-    obj, _clean = twisted
+def test_clicking_a_row_jumps_to_the_interval_and_selects_the_bone(twisted_clip) -> None:
+    obj, _clean = twisted_clip
     bpy.ops.anim.refine_twist(detect_only=True)
     index, iv = intervals_of(obj, LEG.parent)[0]
     assert bpy.ops.anim.twist_interval_select(index=index) == {"FINISHED"}
@@ -104,8 +54,8 @@ def test_clicking_a_row_jumps_to_the_interval_and_selects_the_bone(twisted) -> N
 
 
 @pytest.mark.parametrize("hidden_by", ["parent collection", "solo"])
-def test_jumping_shows_a_bone_hidden_by_its_collections(twisted, hidden_by: str) -> None:
-    obj, _clean = twisted
+def test_jumping_shows_a_bone_hidden_by_its_collections(twisted_clip, hidden_by: str) -> None:
+    obj, _clean = twisted_clip
     bpy.ops.anim.refine_twist(detect_only=True)
     index, _iv = intervals_of(obj, LEG.parent)[0]
     collections = obj.data.collections
@@ -123,54 +73,54 @@ def test_jumping_shows_a_bone_hidden_by_its_collections(twisted, hidden_by: str)
     assert inner.is_visible_effectively and obj.data.bones.active.name == LEG.parent
 
 
-def test_refine_corrects_accepted_intervals_only(twisted) -> None:
-    obj, clean = twisted
+def test_refine_corrects_accepted_intervals_only(twisted_clip) -> None:
+    obj, clean = twisted_clip
     bpy.ops.anim.refine_twist(detect_only=True)
-    arm_index = next(i for i, iv in intervals_of(obj, ARM.parent) if covers(iv, *INJECTED[ARM][:2]))
-    leg_index = next(i for i, iv in intervals_of(obj, LEG.parent) if covers(iv, *INJECTED[LEG][:2]))
+    arm_index = next(i for i, iv in intervals_of(obj, ARM.parent) if covers(iv, *INJECTED_FOR_REVIEW[ARM][:2]))
+    leg_index = next(i for i, iv in intervals_of(obj, LEG.parent) if covers(iv, *INJECTED_FOR_REVIEW[LEG][:2]))
     assert bpy.ops.anim.twist_interval_review(index=arm_index, state="ACCEPTED") == {"FINISHED"}
     assert bpy.ops.anim.twist_interval_review(index=leg_index, state="IGNORED") == {"FINISHED"}
 
-    leg_before = {n: bone_rotations(obj, n)[1] for n in (LEG.parent, LEG.child)}
+    leg_before = {n: bone_quats(obj, n)[1] for n in (LEG.parent, LEG.child)}
     assert bpy.ops.anim.refine_twist() == {"FINISHED"}
 
-    first, last, _degrees = INJECTED[ARM]
+    first, last, _degrees = INJECTED_FOR_REVIEW[ARM]
     assert error_degrees(obj, clean, ARM.parent, first, last) < 1.0  # the accepted error is removed
     for name in (LEG.parent, LEG.child):  # the ignored one stays exactly as it was
-        assert np.array_equal(bone_rotations(obj, name)[1], leg_before[name])
-    assert error_degrees(obj, clean, LEG.parent, *INJECTED[LEG][:2]) > 40.0
+        assert np.array_equal(bone_quats(obj, name)[1], leg_before[name])
+    assert error_degrees(obj, clean, LEG.parent, *INJECTED_FOR_REVIEW[LEG][:2]) > 40.0
 
     arm_after = [iv for _i, iv in intervals_of(obj, ARM.parent) if covers(iv, first, last)]
-    leg_after = [iv for _i, iv in intervals_of(obj, LEG.parent) if covers(iv, *INJECTED[LEG][:2])]
+    leg_after = [iv for _i, iv in intervals_of(obj, LEG.parent) if covers(iv, *INJECTED_FOR_REVIEW[LEG][:2])]
     assert arm_after[0].applied and arm_after[0].state == "ACCEPTED"
     assert not leg_after[0].applied and leg_after[0].state == "IGNORED"
     res = anim_io.assigned_action(obj)[0].twist_refiner_results
     assert res.summary.startswith("Refined") and not res.detect_only
 
 
-def test_refine_without_review_corrects_everything(twisted) -> None:
-    obj, clean = twisted
+def test_refine_without_review_corrects_everything(twisted_clip) -> None:
+    obj, clean = twisted_clip
     bpy.ops.anim.refine_twist(detect_only=True)
     assert bpy.ops.anim.refine_twist() == {"FINISHED"}
-    for chain, (first, last, _deg) in INJECTED.items():
+    for chain, (first, last, _deg) in INJECTED_FOR_REVIEW.items():
         assert error_degrees(obj, clean, chain.parent, first, last) < 1.0
 
 
-def test_accept_and_ignore_all(twisted) -> None:
-    obj, _clean = twisted
+def test_accept_and_ignore_all(twisted_clip) -> None:
+    obj, _clean = twisted_clip
     bpy.ops.anim.refine_twist(detect_only=True)
     res = anim_io.assigned_action(obj)[0].twist_refiner_results
     bpy.ops.anim.twist_interval_review(index=-1, state="IGNORED")
     assert {iv.state for iv in res.intervals} == {"IGNORED"}
-    before = key_snapshot(obj)
+    before = snapshot(obj, ("co",))
     bpy.ops.anim.refine_twist()  # everything ignored: nothing is corrected
-    assert all(np.array_equal(before[k], v) for k, v in key_snapshot(obj).items())
+    assert all(np.array_equal(before[k], v) for k, v in snapshot(obj, ("co",)).items())
     bpy.ops.anim.twist_interval_review(index=-1, state="PENDING")
     assert {iv.state for iv in res.intervals} == {"PENDING"}
 
 
-def test_clear_removes_results_and_only_the_addons_markers(twisted) -> None:
-    obj, _clean = twisted
+def test_clear_removes_results_and_only_the_addons_markers(twisted_clip) -> None:
+    obj, _clean = twisted_clip
     scene = bpy.context.scene
     scene.twist_refiner.use_markers = True
     scene.timeline_markers.new("Mine", frame=5)
@@ -190,8 +140,8 @@ def test_clear_removes_results_and_only_the_addons_markers(twisted) -> None:
         assert not op.poll()
 
 
-def test_results_and_review_survive_save_and_reload(twisted, tmp_path) -> None:
-    obj, _clean = twisted
+def test_results_and_review_survive_save_and_reload(twisted_clip, tmp_path) -> None:
+    obj, _clean = twisted_clip
     bpy.ops.anim.refine_twist(detect_only=True)
     bpy.ops.anim.twist_interval_review(index=0, state="ACCEPTED")
     bpy.ops.anim.twist_interval_review(index=1, state="IGNORED")

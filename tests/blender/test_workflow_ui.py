@@ -14,11 +14,16 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from tests.blender import test_review  # noqa: E402
+from tests.blender.helpers import (  # noqa: E402
+    ARM,
+    INJECTED_FOR_REVIEW,
+    LEG,
+    bone_quats,
+    error_degrees,
+    inject,
+    snapshot,
+)
 from twist_refiner import menus, operators  # noqa: E402
-
-twisted = test_review.twisted
-"""CMU 09_03 with two injected twist errors (the review tests' fixture)."""
 
 BUILTIN = {"rna_type", "name"}
 """RNA properties every struct or property group has, described by Blender itself."""
@@ -89,13 +94,13 @@ def test_the_threshold_shows_its_unit_and_the_redo_panel_offers_every_sidebar_se
     assert set(operators.SETTINGS) == sidebar
 
 
-def test_detect_changes_nothing_and_the_values_a_run_used_show_in_the_sidebar(twisted) -> None:
-    obj, _clean = twisted
+def test_detect_changes_nothing_and_the_values_a_run_used_show_in_the_sidebar(twisted_clip) -> None:
+    obj, _clean = twisted_clip
     scene = bpy.context.scene
-    before = test_review.key_snapshot(obj)
+    before = snapshot(obj, ("co",))
     with bpy.context.temp_override(object=obj, active_object=obj, selected_objects=[obj]):
         assert bpy.ops.anim.detect_twist(threshold=150.0, max_interval=1.5, use_markers=True) == {"FINISHED"}
-    after = test_review.key_snapshot(obj)
+    after = snapshot(obj, ("co",))
     assert before.keys() == after.keys() and all((before[k] == after[k]).all() for k in before)
     res = obj.animation_data.action.twist_refiner_results
     assert res.detect_only and len(res.intervals) == 2 and res.threshold == 150.0
@@ -109,8 +114,8 @@ def test_detect_changes_nothing_and_the_values_a_run_used_show_in_the_sidebar(tw
     assert res.threshold == 130.0
 
 
-def test_edit_chains_stores_the_automatic_chains(twisted) -> None:
-    obj, _clean = twisted
+def test_edit_chains_stores_the_automatic_chains(twisted_clip) -> None:
+    obj, _clean = twisted_clip
     chain_set = obj.data.twist_refiner_chains
     assert not chain_set.initialized
     with bpy.context.temp_override(object=obj, active_object=obj):
@@ -137,8 +142,8 @@ def long_error(import_bvh, cmu_clip):
     74-frame +95° twist error on the left arm: 0.6 s of capture, but 3.1 s at 24 fps."""
     obj = import_bvh(cmu_clip("02_01"), frames=(2, 301), update_scene_fps=False)
     assert bpy.context.scene.render.fps == 24
-    clean = {n: test_review.bone_rotations(obj, n)[1] for n in (test_review.ARM.parent, test_review.ARM.child)}
-    test_review.inject(obj, test_review.ARM, 100, 173, 95.0)
+    clean = {n: bone_quats(obj, n)[1] for n in (ARM.parent, ARM.child)}
+    inject(obj, ARM, 100, 173, 95.0)
     return obj, clean
 
 
@@ -156,18 +161,18 @@ def test_the_frame_rate_trap_is_explained_and_the_advice_works(long_error, capfd
         "Update Scene FPS off" in res.advice and "set Output Properties > Frame Rate to the capture rate" in res.advice
     )
     assert res.advice in out and "too long to correct" in res.summary
-    assert test_review.error_degrees(obj, clean, "LeftArm", 100, 173) > 90.0  # nothing was changed there
+    assert error_degrees(obj, clean, "LeftArm", 100, 173) > 90.0  # nothing was changed there
     # Doing what it says corrects the error.
     bpy.context.scene.render.fps = 120
     assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
     assert res.advice == ""
-    assert test_review.error_degrees(obj, clean, "LeftArm", 100, 173) < 1.0
+    assert error_degrees(obj, clean, "LeftArm", 100, 173) < 1.0
     assert any(iv.bone == "LeftArm" and iv.status == "CORRECTED" for iv in res.intervals), _rows(obj)
 
 
-def test_each_row_says_what_it_is_and_pending_rows_are_not_skipped(twisted) -> None:
-    obj, clean = twisted
-    arm, leg = test_review.ARM, test_review.LEG
+def test_each_row_says_what_it_is_and_pending_rows_are_not_skipped(twisted_clip) -> None:
+    obj, clean = twisted_clip
+    arm, leg = ARM, LEG
     assert _run(obj, bpy.ops.anim.detect_twist) == {"FINISHED"}
     assert {status for *_rest, status, _state in _rows(obj)} == {"TO_CORRECT"}
     res = obj.animation_data.action.twist_refiner_results
@@ -175,8 +180,8 @@ def test_each_row_says_what_it_is_and_pending_rows_are_not_skipped(twisted) -> N
     # One row accepted, the other left pending: both are corrected.
     assert _run(obj, bpy.ops.anim.twist_interval_review, index=arm_index, state="ACCEPTED") == {"FINISHED"}
     assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
-    for chain, (first, last, _deg) in test_review.INJECTED.items():
-        assert test_review.error_degrees(obj, clean, chain.parent, first, last) < 1.0
+    for chain, (first, last, _deg) in INJECTED_FOR_REVIEW.items():
+        assert error_degrees(obj, clean, chain.parent, first, last) < 1.0
     assert {(bone, status) for bone, _f, _l, status, _s in _rows(obj)} == {
         (arm.parent, "CORRECTED"),
         (leg.parent, "CORRECTED"),
@@ -190,9 +195,9 @@ def test_each_row_says_what_it_is_and_pending_rows_are_not_skipped(twisted) -> N
     assert all(iv.applied for iv in res.intervals)
 
 
-def test_an_ignored_row_is_left_and_said_so(twisted) -> None:
-    obj, clean = twisted
-    leg = test_review.LEG
+def test_an_ignored_row_is_left_and_said_so(twisted_clip) -> None:
+    obj, clean = twisted_clip
+    leg = LEG
     assert _run(obj, bpy.ops.anim.detect_twist) == {"FINISHED"}
     res = obj.animation_data.action.twist_refiner_results
     leg_index = next(i for i, iv in enumerate(res.intervals) if iv.bone == leg.parent)
@@ -201,17 +206,17 @@ def test_an_ignored_row_is_left_and_said_so(twisted) -> None:
     row = next(iv for iv in res.intervals if iv.bone == leg.parent)
     assert (row.status, row.applied, row.state) == ("IGNORED", False, "IGNORED")
     assert "1 ignored" in res.summary
-    assert test_review.error_degrees(obj, clean, leg.parent, *test_review.INJECTED[leg][:2]) > 40.0
+    assert error_degrees(obj, clean, leg.parent, *INJECTED_FOR_REVIEW[leg][:2]) > 40.0
 
 
-def test_a_range_starting_inside_an_error_says_so(twisted) -> None:
-    obj, _clean = twisted
+def test_a_range_starting_inside_an_error_says_so(twisted_clip) -> None:
+    obj, _clean = twisted_clip
     scene = bpy.context.scene
     scene.use_preview_range = True
     scene.frame_preview_start, scene.frame_preview_end = 38, 121  # the arm error is 30-45
     assert _run(obj, bpy.ops.anim.refine_twist, frame_range="PREVIEW") == {"FINISHED"}
     res = obj.animation_data.action.twist_refiner_results
-    arm = [iv for iv in res.intervals if iv.bone == test_review.ARM.parent]
+    arm = [iv for iv in res.intervals if iv.bone == ARM.parent]
     assert [iv.status for iv in arm] == ["RANGE_EDGE"], _rows(obj)
     assert "may lie before the start" in arm[0].reason and "widen the Frame Range" in arm[0].reason
     assert "cut by the frame range's edge" in res.summary
@@ -226,17 +231,17 @@ def _child_global(obj, chain) -> np.ndarray:
     from twist_refiner.core import quaternion as Q
 
     rest = rig.chain_geometry(obj.data, chain).child_rest
-    parent = test_review.bone_rotations(obj, chain.parent)[1]
-    child = test_review.bone_rotations(obj, chain.child)[1]
+    parent = bone_quats(obj, chain.parent)[1]
+    child = bone_quats(obj, chain.child)[1]
     return Q.multiply(Q.multiply(parent, rest), child)
 
 
-def test_a_strength_below_one_corrects_in_part_with_eased_edges_and_keeps_the_child(twisted) -> None:
+def test_a_strength_below_one_corrects_in_part_with_eased_edges_and_keeps_the_child(twisted_clip) -> None:
     from twist_refiner.core import quaternion as Q
 
-    obj, clean = twisted
-    arm = test_review.ARM
-    first, last, degrees = test_review.INJECTED[arm]
+    obj, clean = twisted_clip
+    arm = ARM
+    first, last, degrees = INJECTED_FOR_REVIEW[arm]
     assert _run(obj, bpy.ops.anim.detect_twist) == {"FINISHED"}
     res = obj.animation_data.action.twist_refiner_results
     row = next(iv for iv in res.intervals if iv.bone == arm.parent)
@@ -246,7 +251,7 @@ def test_a_strength_below_one_corrects_in_part_with_eased_edges_and_keeps_the_ch
     row = next(iv for iv in res.intervals if iv.bone == arm.parent)
     assert (row.status, row.applied, row.strength) == ("BLENDED", True, 0.5)
     assert "50% strength" in row.reason
-    frames, parent = test_review.bone_rotations(obj, arm.parent)
+    frames, parent = bone_quats(obj, arm.parent)
     error = np.degrees(Q.angle_between(parent, clean[arm.parent]))
     inside = (frames >= first) & (frames <= last)
     middle = (frames >= first + 4) & (frames <= last - 4)
@@ -257,25 +262,25 @@ def test_a_strength_below_one_corrects_in_part_with_eased_edges_and_keeps_the_ch
     assert np.degrees(Q.angle_between(_child_global(obj, arm), held)).max() < 1e-3
 
 
-def test_minimum_confidence_flags_without_correcting(twisted) -> None:
-    obj, _clean = twisted
-    before = test_review.key_snapshot(obj)
+def test_minimum_confidence_flags_without_correcting(twisted_clip) -> None:
+    obj, _clean = twisted_clip
+    before = snapshot(obj, ("co",))
     assert _run(obj, bpy.ops.anim.refine_twist, min_confidence=1.0) == {"FINISHED"}
     res = obj.animation_data.action.twist_refiner_results
     assert {iv.status for iv in res.intervals} == {"LOW_CONFIDENCE"}
     assert all("below Minimum Confidence 1.00" in iv.reason and not iv.applied for iv in res.intervals)
-    after = test_review.key_snapshot(obj)
+    after = snapshot(obj, ("co",))
     assert all(np.array_equal(before[k], after[k]) for k in before)
     assert bpy.context.scene.twist_refiner.min_confidence == 1.0
 
 
-def test_the_original_take_is_kept_compared_and_restored_after_save_and_reopen(twisted, tmp_path) -> None:
-    obj, clean = twisted
-    arm = test_review.ARM
+def test_the_original_take_is_kept_compared_and_restored_after_save_and_reopen(twisted_clip, tmp_path) -> None:
+    obj, clean = twisted_clip
+    arm = ARM
     name, object_name = obj.animation_data.action.name, obj.name
-    twisted_keys = test_review.key_snapshot(obj)
+    twisted_keys = snapshot(obj, ("co",))
     assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
-    refined_keys = test_review.key_snapshot(obj)
+    refined_keys = snapshot(obj, ("co",))
     kept = obj.animation_data.action.twist_refiner_results.original
     assert kept is not None and kept.name == name + " [original]" and kept.use_fake_user
     assert len(kept.twist_refiner_results.intervals) == 0
@@ -287,34 +292,34 @@ def test_the_original_take_is_kept_compared_and_restored_after_save_and_reopen(t
     bpy.ops.wm.save_as_mainfile(filepath=path)
     bpy.ops.wm.open_mainfile(filepath=path)
     obj = bpy.data.objects[object_name]
-    assert test_review.key_snapshot(obj).keys() == refined_keys.keys()
+    assert snapshot(obj, ("co",)).keys() == refined_keys.keys()
 
     with bpy.context.temp_override(object=obj, active_object=obj, selected_objects=[obj]):
         assert bpy.ops.anim.twist_compare_original() == {"FINISHED"}  # A/B: the original plays
         assert obj.animation_data.action.name == name + " [original]"
-        snapshot = test_review.key_snapshot(obj)
-        assert all(np.array_equal(twisted_keys[k], snapshot[k]) for k in twisted_keys)
-        assert test_review.error_degrees(obj, clean, arm.parent, *test_review.INJECTED[arm][:2]) > 50.0
+        keys_now = snapshot(obj, ("co",))
+        assert all(np.array_equal(twisted_keys[k], keys_now[k]) for k in twisted_keys)
+        assert error_degrees(obj, clean, arm.parent, *INJECTED_FOR_REVIEW[arm][:2]) > 50.0
         assert not bpy.ops.anim.detect_twist.poll() and not bpy.ops.anim.refine_twist.poll()
         assert bpy.ops.anim.twist_interval_select.poll()  # the results are still the refined action's
         assert bpy.ops.anim.twist_compare_original() == {"FINISHED"}  # and back
         assert obj.animation_data.action.name == name
-        assert test_review.error_degrees(obj, clean, arm.parent, *test_review.INJECTED[arm][:2]) < 1.0
+        assert error_degrees(obj, clean, arm.parent, *INJECTED_FOR_REVIEW[arm][:2]) < 1.0
 
         assert bpy.ops.anim.twist_restore_original() == {"FINISHED"}
     action = obj.animation_data.action
     assert action.name == name and not action.use_fake_user
     assert [a.name for a in bpy.data.actions] == [name]
-    snapshot = test_review.key_snapshot(obj)
-    assert all(np.array_equal(twisted_keys[k], snapshot[k]) for k in twisted_keys)
+    keys_now = snapshot(obj, ("co",))
+    assert all(np.array_equal(twisted_keys[k], keys_now[k]) for k in twisted_keys)
     res = action.twist_refiner_results
     assert len(res.intervals) == 2 and {iv.status for iv in res.intervals} == {"TO_CORRECT"}
     assert res.original is None and res.refined is None
 
 
-def test_a_second_refine_works_from_the_original_unless_the_keys_were_edited(twisted) -> None:
-    obj, clean = twisted
-    arm, leg = test_review.ARM, test_review.LEG
+def test_a_second_refine_works_from_the_original_unless_the_keys_were_edited(twisted_clip) -> None:
+    obj, clean = twisted_clip
+    arm, leg = ARM, LEG
     assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
     res = obj.animation_data.action.twist_refiner_results
     # Ignored after it was corrected: the next Refine puts the original keys back there.
@@ -322,8 +327,8 @@ def test_a_second_refine_works_from_the_original_unless_the_keys_were_edited(twi
     assert _run(obj, bpy.ops.anim.twist_interval_review, index=leg_index, state="IGNORED") == {"FINISHED"}
     assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
     assert res.summary.endswith("(from the original take)")
-    assert test_review.error_degrees(obj, clean, leg.parent, *test_review.INJECTED[leg][:2]) > 40.0
-    assert test_review.error_degrees(obj, clean, arm.parent, *test_review.INJECTED[arm][:2]) < 1.0
+    assert error_degrees(obj, clean, leg.parent, *INJECTED_FOR_REVIEW[leg][:2]) > 40.0
+    assert error_degrees(obj, clean, arm.parent, *INJECTED_FOR_REVIEW[arm][:2]) < 1.0
     assert {(iv.bone, iv.status) for iv in res.intervals} == {(arm.parent, "CORRECTED"), (leg.parent, "IGNORED")}
     # A hand edit on a chain bone: the keys are refined as they are now, the edit stays.
     fc = _rotation_curves(obj, arm.parent)[0]
@@ -352,12 +357,12 @@ def _level(series_values, frames, first, last) -> float:
     return float(np.median(series_values[inside]) - np.median(series_values[outside]))
 
 
-def test_the_plot_shows_the_twist_level_shift_before_and_its_removal_after(twisted) -> None:
+def test_the_plot_shows_the_twist_level_shift_before_and_its_removal_after(twisted_clip) -> None:
     from twist_refiner import overlay
 
-    obj, _clean = twisted
-    arm = test_review.ARM
-    first, last, degrees = test_review.INJECTED[arm]
+    obj, _clean = twisted_clip
+    arm = ARM
+    first, last, degrees = INJECTED_FOR_REVIEW[arm]
     assert _run(obj, bpy.ops.anim.detect_twist) == {"FINISHED"}
     res = obj.animation_data.action.twist_refiner_results
     res.active_index = next(i for i, iv in enumerate(res.intervals) if iv.bone == arm.parent)

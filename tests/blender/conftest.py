@@ -1,0 +1,19 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Fixtures of the Blender tests (helpers that are not fixtures are in helpers.py)."""
+
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.fixture
+def twisted_clip(import_bvh, cmu_clip):
+    """CMU 09_03 (file frames 2-121, Euler as imported) with two injected twist errors
+    (`helpers.INJECTED_FOR_REVIEW`). Returns (object, clean rotations per chain bone)."""
+    from tests.blender.helpers import INJECTED_FOR_REVIEW, bone_quats, inject
+
+    obj = import_bvh(cmu_clip("09_03"), frames=(2, 121))
+    clean = {name: bone_quats(obj, name)[1] for chain in INJECTED_FOR_REVIEW for name in (chain.parent, chain.child)}
+    for chain, (first, last, degrees) in INJECTED_FOR_REVIEW.items():
+        inject(obj, chain, first, last, degrees)
+    return obj, clean
