@@ -11,16 +11,21 @@ import bpy
 from . import checks, rig_chains
 
 
-class ANIM_OT_twist_chain_add(bpy.types.Operator):
-    """Add a chain, starting from the active bone, its child and grandchild"""
+class _EditsChains:
+    """Shared by the chain operators: one undo step each, and only where the chain list can be edited."""
 
-    bl_idname = "anim.twist_chain_add"
-    bl_label = "Add Chain"
     bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
         return checks.poll(cls, checks.chain_edit_problem(context))
+
+
+class ANIM_OT_twist_chain_add(_EditsChains, bpy.types.Operator):
+    """Add a chain, starting from the active bone, its child and grandchild"""
+
+    bl_idname = "anim.twist_chain_add"
+    bl_label = "Add Chain"
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         armature = context.active_object.data
@@ -38,12 +43,11 @@ class ANIM_OT_twist_chain_add(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class ANIM_OT_twist_chain_remove(bpy.types.Operator):
+class ANIM_OT_twist_chain_remove(_EditsChains, bpy.types.Operator):
     """Remove the active chain from the list"""
 
     bl_idname = "anim.twist_chain_remove"
     bl_label = "Remove Chain"
-    bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -60,16 +64,11 @@ class ANIM_OT_twist_chain_remove(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class ANIM_OT_twist_chains_edit(bpy.types.Operator):
+class ANIM_OT_twist_chains_edit(_EditsChains, bpy.types.Operator):
     """Keep the automatically found chains with the armature, to switch them on or off, change, add or remove them"""
 
     bl_idname = "anim.twist_chains_edit"
     bl_label = "Edit Chains"
-    bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return checks.poll(cls, checks.chain_edit_problem(context))
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         armature = context.active_object.data
@@ -78,16 +77,11 @@ class ANIM_OT_twist_chains_edit(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class ANIM_OT_twist_chains_reset(bpy.types.Operator):
+class ANIM_OT_twist_chains_reset(_EditsChains, bpy.types.Operator):
     """Throw away the edited chain list and use the chains found from bone names and hierarchy again"""
 
     bl_idname = "anim.twist_chains_reset"
     bl_label = "Reset Chains to Automatic"
-    bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return checks.poll(cls, checks.chain_edit_problem(context))
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         found = rig_chains.reset_chains(context.active_object.data)

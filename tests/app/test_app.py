@@ -10,7 +10,6 @@ runs here. A handful of short CMU clips keeps the tier to a few minutes.
 
 from __future__ import annotations
 
-import hashlib
 import shlex
 import signal
 import subprocess
@@ -20,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.core.helpers import digest
 from tests.realblender import extension
 from tests.realblender.binaries import TRACEBACK, Blender, blenders, require, version_of
 from twist_refiner.core import bvh as B
@@ -68,10 +68,6 @@ def no_traceback(done: subprocess.CompletedProcess | tuple[str, str]) -> str:
     out, err = (done.stdout, done.stderr) if isinstance(done, subprocess.CompletedProcess) else done
     assert TRACEBACK not in out + err, f"stdout:\n{out[-4000:]}\nstderr:\n{err[-4000:]}"
     return f"stdout:\n{out[-3000:]}\nstderr:\n{err[-3000:]}"
-
-
-def digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def twisted_clips(cmu_dir: Path, folder: Path) -> dict[str, tuple[B.BVH, list]]:

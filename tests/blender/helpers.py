@@ -7,6 +7,10 @@ Imported by test modules after their bpy check (`pytest.importorskip("bpy")`).
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import bpy
 import mathutils
 import numpy as np
@@ -21,6 +25,9 @@ LEG = Chain("RightUpLeg", "RightLeg", "RightFoot")
 
 INJECTED_FOR_REVIEW = {ARM: (30, 45, 60.0), LEG: (70, 80, -45.0)}
 """chain -> (first frame, last frame, degrees) of the errors in the `twisted_clip` fixture."""
+
+REPO = Path(__file__).resolve().parents[2]
+SCRIPT = "twist_refiner/batch.py"
 
 PROPS = {"QUATERNION": ("rotation_quaternion", 4), "AXIS_ANGLE": ("rotation_axis_angle", 4)}
 
@@ -118,3 +125,29 @@ def assert_same(before: dict, after: dict) -> None:
     assert before.keys() == after.keys()
     for key in before:
         assert np.array_equal(before[key], after[key], equal_nan=True), key
+
+
+def run_batch(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    """The batch exactly as a user starts it from the repository root."""
+    return subprocess.run(
+        [sys.executable, SCRIPT, "--", *map(str, args)], cwd=REPO, capture_output=True, text=True, timeout=timeout
+    )
+
+
+def build_armature(name: str, bones) -> bpy.types.Object:
+    """An armature object made in edit mode from (name, parent, head, tail), active and selected."""
+    arm = bpy.data.armatures.new(name)
+    obj = bpy.data.objects.new(name, arm)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
+    bpy.ops.object.mode_set(mode="EDIT")
+    for bone_name, _parent, head, tail in bones:
+        eb = arm.edit_bones.new(bone_name)
+        eb.head, eb.tail = tuple(head), tuple(tail)
+    for bone_name, parent, _head, _tail in bones:
+        if parent is not None:
+            arm.edit_bones[bone_name].parent = arm.edit_bones[parent]
+    bpy.ops.object.mode_set(mode="OBJECT")
+    assert len(arm.bones) == len(bones)
+    return obj

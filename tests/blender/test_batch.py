@@ -7,7 +7,6 @@ Inputs are made in the test (the sample clip, CMU clips with injected errors, FB
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import signal
@@ -26,23 +25,8 @@ from twist_refiner.core.chains import detect_chains
 
 bpy = pytest.importorskip("bpy", reason="needs Blender's bpy module (run in a .venvs/bpy* venv)")
 
-REPO = Path(__file__).resolve().parents[2]
-SCRIPT = "twist_refiner/batch.py"
-
-
-def run_batch(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    """The batch exactly as a user starts it from the repository root."""
-    return subprocess.run(
-        [sys.executable, SCRIPT, "--", *map(str, args)], cwd=REPO, capture_output=True, text=True, timeout=timeout
-    )
-
-
-def digest(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def motion_tokens(text: str) -> np.ndarray:
-    return np.array(text[B._motion_values_start(text) :].split())
+from tests.blender.helpers import REPO, SCRIPT, run_batch  # noqa: E402
+from tests.core.helpers import digest, motion_tokens  # noqa: E402
 
 
 def make_twisted(clean_path: Path, dest: Path, seed: int) -> tuple[B.BVH, B.BVH, list]:

@@ -7,30 +7,12 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+from tests.blender.helpers import build_armature  # noqa: E402
 from tests.core.helpers import CMU, FAMILIES, expected_chains, humanoid_bones  # noqa: E402
 from twist_refiner import rig_chains  # noqa: E402
 from twist_refiner.core.chains import Chain  # noqa: E402
 
 CMU_CHAINS = expected_chains(CMU)
-
-
-def build_armature(name: str, bones) -> bpy.types.Object:
-    """An armature object made in edit mode from (name, parent, head, tail), active and selected."""
-    arm = bpy.data.armatures.new(name)
-    obj = bpy.data.objects.new(name, arm)
-    bpy.context.scene.collection.objects.link(obj)
-    bpy.context.view_layer.objects.active = obj
-    obj.select_set(True)
-    bpy.ops.object.mode_set(mode="EDIT")
-    for bone_name, _parent, head, tail in bones:
-        eb = arm.edit_bones.new(bone_name)
-        eb.head, eb.tail = tuple(head), tuple(tail)
-    for bone_name, parent, _head, _tail in bones:
-        if parent is not None:
-            arm.edit_bones[bone_name].parent = arm.edit_bones[parent]
-    bpy.ops.object.mode_set(mode="OBJECT")
-    assert len(arm.bones) == len(bones)
-    return obj
 
 
 def stored(obj) -> list[Chain]:

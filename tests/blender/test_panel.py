@@ -149,8 +149,8 @@ def _child(space: str) -> None:
     import bpy
 
     import twist_refiner
-    from tests.blender.test_chains_blender import build_armature
-    from tests.core.test_chains import CMU, FAMILIES, humanoid_bones
+    from tests.blender.helpers import build_armature
+    from tests.core.helpers import CMU, FAMILIES, humanoid_bones
     from twist_refiner import panels, results, rig_chains
 
     counts = {"interval_rows": 0, "chain_rows": 0, "interval_order": None}

@@ -21,6 +21,8 @@ from tests.blender.helpers import (  # noqa: E402
     bone_quats,
     error_degrees,
     inject,
+    rotation_curves,
+    run_batch,
     snapshot,
 )
 from twist_refiner import menus, operators  # noqa: E402
@@ -331,20 +333,13 @@ def test_a_second_refine_works_from_the_original_unless_the_keys_were_edited(twi
     assert error_degrees(obj, clean, arm.parent, *INJECTED_FOR_REVIEW[arm][:2]) < 1.0
     assert {(iv.bone, iv.status) for iv in res.intervals} == {(arm.parent, "CORRECTED"), (leg.parent, "IGNORED")}
     # A hand edit on a chain bone: the keys are refined as they are now, the edit stays.
-    fc = _rotation_curves(obj, arm.parent)[0]
+    fc = rotation_curves(obj, arm.parent)[0]
     fc.keyframe_points[5].co.y += 0.2
     fc.update()
     edited = fc.keyframe_points[5].co.y
     assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
     assert not res.summary.endswith("(from the original take)")
     assert fc.keyframe_points[5].co.y == edited
-
-
-def _rotation_curves(obj, name: str) -> list:
-    """The bone's rotation F-curves."""
-    from tests.blender.test_operator import rotation_curves
-
-    return rotation_curves(obj, name)
 
 
 # --- the picture: the twist plot's series and the shading ------------------------------------
@@ -405,17 +400,16 @@ def test_the_shading_covers_each_interval_in_its_status_colour(long_error, capfd
 # --- export --------------------------------------------------------------------------------------
 
 
-def test_export_writes_the_batch_reports_schema_as_json_and_csv(twisted, tmp_path) -> None:
+def test_export_writes_the_batch_reports_schema_as_json_and_csv(twisted_clip, tmp_path) -> None:
     import csv
     import json
 
-    from tests.blender.test_batch import run_batch
     from twist_refiner.pipeline import report
 
-    obj, _clean = twisted
+    obj, _clean = twisted_clip
     assert _run(obj, bpy.ops.anim.detect_twist) == {"FINISHED"}
     res = obj.animation_data.action.twist_refiner_results
-    leg_index = next(i for i, iv in enumerate(res.intervals) if iv.bone == test_review.LEG.parent)
+    leg_index = next(i for i, iv in enumerate(res.intervals) if iv.bone == LEG.parent)
     res.intervals[leg_index].state = "IGNORED"
     blend = tmp_path / "take.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))

@@ -9,13 +9,29 @@ armatures.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from twist_refiner.core import bvh as B
 from twist_refiner.core import engine, synthetic
 from twist_refiner.core import quaternion as Q
 from twist_refiner.core.chains import Chain
+
+# --- Files ---------------------------------------------------------------------------------
+
+
+def digest(path: Path) -> str:
+    """The file's SHA-256: to show that an input was not written."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def motion_tokens(text: str) -> np.ndarray:
+    """The MOTION values of a BVH text as the strings written in it."""
+    return np.array(text[B._motion_values_start(text) :].split())
+
 
 # --- A limb in motion ---------------------------------------------------------------------
 

@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from tests.core.helpers import motion_tokens
 from twist_refiner.core import bvh as B
 from twist_refiner.core import quaternion as Q
 from twist_refiner.core import sample, synthetic
@@ -37,10 +38,6 @@ Frame Time: .0333333\r
 0.1000 90.0000 0.0000 1.0000 2.0000  3.0000 4.0000 5.0000 6.0000\r
 0.2000 90.0000 0.0000 1.0000 2.0000 3.0000 -4.1250 5.0000 6.0000\r
 """
-
-
-def motion_tokens(text: str) -> list[str]:
-    return text[B._motion_values_start(text) :].split()
 
 
 # --- Writing a file that was read -------------------------------------------------------
