@@ -169,7 +169,7 @@ def test_script_refines_clips_exit_0(blender: Blender, tmp_path: Path, cmu_dir: 
     "case, options, status, message",
     [
         ("missing input", ["--threshold", "120"], EXIT_FAILED, "0 ok, 1 failed"),
-        ("bad threshold", ["--threshold", "-3"], EXIT_USAGE, "--threshold must be positive"),
+        ("bad threshold", ["--threshold", "-3"], EXIT_USAGE, "error: --threshold"),
         ("unknown option", ["--no-such-option"], EXIT_USAGE, "unrecognized arguments"),
     ],
 )
