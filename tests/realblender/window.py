@@ -180,6 +180,13 @@ class WindowSession:
 
     # --- geometry -------------------------------------------------------------------------
 
+    def area(self, space_type: str) -> dict:
+        """The first area of `space_type`: x, y, width, height (window pixels) and its regions."""
+        for area in self.layout()["areas"]:
+            if area["type"] == space_type:
+                return area
+        raise WindowError(f"no {space_type} area in the window")
+
     def region(self, space_type: str, region_type: str) -> dict:
         for area in self.layout()["areas"]:
             if area["type"] == space_type:
@@ -325,7 +332,7 @@ class WindowSession:
         return path
 
     def crop(self, shot: Path, region: dict, dest: Path) -> Path:
-        """Cut one region (window pixels, from layout()) out of a screenshot, as a PNG."""
+        """Cut one region or area (window pixels, from layout()) out of a screenshot, as a PNG."""
         top_left = self.to_screen(region["x"], region["y"] + region["height"] - 1)
         self.sh(
             f"pngtopnm '{shot}' | pnmcut {top_left.x} {top_left.y} {region['width']} {region['height']}"

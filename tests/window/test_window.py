@@ -156,6 +156,7 @@ def test_detect_pick_refine_undo(session: WindowSession, space: str):
     s.click(refine, settle=1.0)
     shot = s.screenshot(f"{tag}_refined")
     s.crop(shot, s.region(space, "UI"), s.artifacts / f"panel_{tag}.png")
+    s.crop(shot, s.area(space), s.artifacts / f"editor_{tag}.png")  # the README's picture (Graph Editor, 5.2)
     assert_no_python_errors(s, "Refine Twist")
     report = s.call("result = reports()")
     assert any("Refined" in line for line in report), report
