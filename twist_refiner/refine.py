@@ -176,7 +176,7 @@ def _usable_chains(
     """The chains that can be refined, their geometry and their bones' keys; each chain left out
     is said why. Raises RefineError when none is left."""
     obj, action = target.obj, target.action
-    chains, geometries = _chains_with_geometry(obj.data, target.chains, warn)
+    chains, geometries = _chains_with_geometry(obj.data, _once_each(target.chains, warn), warn)
     overridden = overrides.chain_overrides(obj, chains)
     for chain, reason in overridden.items():
         warn(_skip(chain, reason))
@@ -545,6 +545,17 @@ def _left_alone(intervals: list[results.FrameInterval], detect_only: bool) -> st
 
 def _skip(chain: Chain, reason: str) -> str:
     return f"Skipped chain {chain.parent} > {chain.child}: {reason}"
+
+
+def _once_each(chains: list[Chain], warn: Warn) -> list[Chain]:
+    """Each parent > child pair once: refined twice, the second pass finds nothing left and its
+    empty result would hide what the first one changed."""
+    first: dict[tuple[str, str], Chain] = {}
+    for chain in chains:
+        if (chain.parent, chain.child) in first:
+            warn(f"Chain {chain.parent} > {chain.child} is listed twice; refined once")
+        first.setdefault((chain.parent, chain.child), chain)
+    return list(first.values())
 
 
 def _chains_with_geometry(armature, chains: list[Chain], warn) -> tuple[list[Chain], dict]:

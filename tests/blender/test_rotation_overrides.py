@@ -176,3 +176,15 @@ def test_an_action_shared_with_the_same_rest_pose_is_refined_once_and_said_so(ri
     assert run(rig) == {"FINISHED"}
     assert 'shared with "Twin"' in warnings(rig)
     assert not np.allclose(keys(twin, LEG[0]), before)  # the twin plays the same refined keys
+
+
+def test_a_chain_listed_twice_is_refined_once_and_its_intervals_are_reported(rig):
+    from twist_refiner.core import engine
+    from twist_refiner.core.chains import Chain
+    from twist_refiner.refine import refine_object
+
+    chain = Chain(*LEG)
+    summary = refine_object(
+        rig, scene=bpy.context.scene, settings=engine.RefineSettings(), chains=[chain, Chain(*ARM), chain]
+    )
+    assert summary.intervals[chain] and any("listed twice" in w for w in summary.warnings)
