@@ -3,6 +3,8 @@
 #   make demo         refine the built-in example clip headlessly (sets up what it needs)
 #   make test         everything below: lint, numpy tests, bpy 4.2 / 4.5 / 5.0 / 5.2, real binaries, window
 #   make lint         ruff check and ruff format --check (settings in pyproject.toml)
+#   make test-package pip install of the repository into a fresh venv, the twist-refiner command
+#   make test-dask    a real Dask scheduler and two workers running the command's files
 #   make test-app     the real Blender binaries (Debian's 4.3.2 and 5.2.2 LTS, or BLENDER=/path/to/blender)
 #   make test-5.2     the Blender tests on the bpy 5.2 module (Python 3.13, inside the trixie root)
 #   make test-window  Blender's full UI under Xvfb, driven with real mouse and key events
@@ -25,6 +27,7 @@ RUFF    := $(VENVS)/core/bin/ruff
 PY42    := $(VENVS)/bpy42/bin/python
 PY45    := $(VENVS)/bpy45/bin/python
 PY50    := $(VENVS)/bpy501/bin/python
+DASK_PY := $(VENVS)/dask/bin/python
 BPY_PYS := $(PY42) $(PY45) $(PY50)
 
 # The stamp's name changes with what a venv holds, so a change of packages reinstalls it.
@@ -33,6 +36,8 @@ CORE_STAMP := $(VENVS)/core/$(STAMP)
 STAMP42 := $(VENVS)/bpy42/$(STAMP)
 STAMP45 := $(VENVS)/bpy45/$(STAMP)
 STAMP50 := $(VENVS)/bpy501/$(STAMP)
+DASK_VERSION := 2026.8
+DASK_STAMP := $(VENVS)/dask/$(STAMP)-distributed-$(DASK_VERSION)
 
 # Real binaries: Debian roots built by tools/blender_roots.sh, run through tools/blender_root.
 ROOTS := PYTHON=$(CORE_PY) tools/blender_roots.sh
@@ -40,7 +45,7 @@ IN_TRIXIE := tools/blender_root trixie
 # The real-binary tests fail, instead of skipping, when a root they need is missing.
 REAL_ENV := TWIST_REFINER_ROOTS=required
 
-.PHONY: setup lint test test-core test-4.2 test-4.5 test-5.0 test-5.2 test-app test-window roots build validate demo \
+.PHONY: setup lint test test-core test-package test-dask test-4.2 test-4.5 test-5.0 test-5.2 test-app test-window roots build validate demo \
 	bench clean
 
 setup: $(CORE_STAMP) $(STAMP42) $(STAMP45) $(STAMP50)
@@ -60,6 +65,9 @@ $(STAMP45): | $(VENVS)
 	$(call venv,$(VENVS)/bpy45,"bpy==4.5.*")
 $(STAMP50): | $(VENVS)
 	$(call venv,$(VENVS)/bpy501,"bpy==5.0.1")
+# Only the cluster tests use it: Dask's scheduler and workers, without Blender.
+$(DASK_STAMP): | $(VENVS)
+	$(call venv,$(VENVS)/dask,numpy "distributed==$(DASK_VERSION).*") && touch $@
 
 # $(call pytest,LABEL,PYTHON,TESTS): run pytest; "no tests collected" (exit 5) is a failure too.
 pytest = echo "=== $(1): $(3) ($(2)) ==="; \
@@ -73,6 +81,12 @@ lint: $(CORE_STAMP)
 
 test-core: $(CORE_STAMP)
 	@$(call pytest,core (numpy only),$(CORE_PY),tests/core)
+# The pip-installed package and its command in a fresh temp venv (needs PyPI), and the command on a terminal.
+test-package: $(CORE_STAMP)
+	@$(call pytest,package (pip install into a fresh venv),$(CORE_PY),tests/package)
+# A real Dask scheduler and two workers on 127.0.0.1, in the Dask venv (made only for this).
+test-dask: $(DASK_STAMP)
+	@$(call pytest,Dask cluster,$(DASK_PY),tests/cluster)
 test-4.2: $(STAMP42)
 	@$(call pytest,Blender 4.2,$(PY42),tests/blender)
 test-4.5: $(STAMP45)
@@ -98,7 +112,7 @@ test-window: $(CORE_STAMP)
 
 # Every run goes ahead even when an earlier one failed (-k); the result fails if any did.
 test: setup
-	@$(MAKE) --no-print-directory -k lint test-core test-4.2 test-4.5 test-5.0 test-5.2 test-app test-window || \
+	@$(MAKE) --no-print-directory -k lint test-core test-package test-dask test-4.2 test-4.5 test-5.0 test-5.2 test-app test-window || \
 		{ echo "*** make test: at least one run failed (see the *** lines above)"; exit 1; }
 
 # Built with the oldest supported Blender's tool; `validate` checks with all three.

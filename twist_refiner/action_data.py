@@ -20,10 +20,6 @@ from . import anim_io
 from .core import quaternion as Q
 from .errors import TwistError
 
-CHANGE_EPS = 1e-6
-"""Radians (about 6e-5°): a frame whose rotation moved less than this is left exactly as it
-was. Re-normalizing a quaternion read from float32 keys moves it by up to ~3e-8 rad."""
-
 _INTERPOLATION = {i.identifier: i.value for i in bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items}
 _LINEAR = _INTERPOLATION["LINEAR"]
 _HANDLE_TYPES = {i.identifier: i.value for i in bpy.types.Keyframe.bl_rna.properties["handle_left_type"].enum_items}
@@ -233,7 +229,7 @@ def leaves_rest(channels: anim_io.ActionChannels, pose_bone: bpy.types.PoseBone)
     if any(channels.find(data_path, i) is not None for i in range(n)):
         return True
     static = to_quaternions(pose_bone.rotation_mode, np.array(getattr(pose_bone, prop), dtype=float)[None])
-    return bool(Q.rotation_angle(static)[0] > CHANGE_EPS)
+    return bool(Q.rotation_angle(static)[0] > Q.CHANGE_EPS)
 
 
 def read_bone(
@@ -328,18 +324,10 @@ class BoneWrite:
     created_curves: list[int] = field(default_factory=list)
 
 
-def moved(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Per frame: did unit rotations a and b differ by more than CHANGE_EPS?
-
-    |a·b| = cos(angle / 2): one dot product, cheaper than the angle itself.
-    """
-    return np.abs(np.einsum("ij,ij->i", a, b)) < np.cos(0.5 * CHANGE_EPS)
-
-
 def plan_write(keys: BoneKeys, new_q: np.ndarray) -> BoneWrite | None:
     """What to write for rotations `new_q` on `keys.frames`, or None if nothing changed."""
     old_q = keys.quaternions()
-    changed = moved(new_q, old_q)
+    changed = Q.moved(new_q, old_q)
     if not changed.any():
         return None
     new_values = from_quaternions(keys.mode, new_q, keys.values, changed)

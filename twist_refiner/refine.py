@@ -18,10 +18,10 @@ import bpy
 import numpy as np
 
 from . import action_data, anim_io, checks, original, overrides, results, rig, rig_chains
-from .core import blend, engine, outcome, rate_advice
+from .core import blend, engine, outcome, rate_advice, refine_bvh
+from .core import quaternion as Q
 from .core.chains import Chain
 from .errors import TwistError
-from .text import plural
 
 FRAME_RANGES = ("ACTION", "SCENE", "PREVIEW")
 
@@ -124,7 +124,9 @@ def refine_object(
         bones_changed = [bw.keys.bone for bw in writes]
     seconds = time.perf_counter() - t0
     all_intervals = [iv for ivs in found.intervals.values() for iv in ivs]
-    message, largest = _message(all_intervals, len(samples.chains), bones_changed, seconds, detect_only)
+    message, largest = refine_bvh.summary_message(
+        all_intervals, len(samples.chains), bones_changed, seconds, detect_only
+    )
     if samples.from_original:
         message += " (from the original take)"
     results.store(
@@ -331,7 +333,7 @@ def _plan_writes(samples: _Samples, current: dict[str, np.ndarray], warn: Warn) 
         if not everywhere:
             unkeyed = np.ones(len(timeline), bool)
             unkeyed[rows] = False
-            lost = int(np.count_nonzero(action_data.moved(current[name], samples.rotations[name]) & unkeyed))
+            lost = int(np.count_nonzero(Q.moved(current[name], samples.rotations[name]) & unkeyed))
             if lost:
                 warn(
                     f'"{name}" has no keys on {lost} corrected frame(s) where other chain bones do; '
@@ -369,33 +371,6 @@ def _remember_keys(target: _Target, samples: _Samples, bones_changed: list[str])
     unchanged = {name: samples.keys[name] for name in samples.bones if name not in bones_changed}
     fingerprint = action_data.fingerprint(target.channels, pose, unchanged)
     target.action.twist_refiner_results.keys_fingerprint = fingerprint
-
-
-def _message(
-    all_intervals: list[results.FrameInterval],
-    chain_count: int,
-    bones_changed: list[str],
-    seconds: float,
-    detect_only: bool,
-) -> tuple[str, float]:
-    """The one-line summary of a run, and the largest offset it corrected (or found)."""
-    applied = [iv for iv in all_intervals if iv.corrected] if not detect_only else []
-    shown = applied if not detect_only else all_intervals
-    largest = max((abs(iv.peak) for iv in shown), default=0.0)
-    if not all_intervals:
-        message = f"No twist errors found on {plural(chain_count, 'chain')}, {seconds:.2f} s"
-    elif detect_only:
-        bones = len({iv.bone for iv in all_intervals})
-        message = (
-            f"Found {plural(len(all_intervals), 'interval')} on {plural(bones, 'bone')}, "
-            f"largest {largest:.0f}°, {seconds:.2f} s; nothing was changed"
-        )
-    else:
-        message = (
-            f"Refined {plural(len(applied), 'interval')} on {plural(len(bones_changed), 'bone')}, "
-            f"largest {largest:.0f}°, {seconds:.2f} s"
-        )
-    return message + _left_alone(all_intervals, detect_only), largest
 
 
 def _frame_limits(scene: bpy.types.Scene, frame_range: str) -> tuple[float, float] | None:
@@ -528,19 +503,6 @@ def _frame_intervals(chain_results, timeline: np.ndarray, keep, detect_only: boo
             )
         out[chain] = rows
     return out
-
-
-def _left_alone(intervals: list[results.FrameInterval], detect_only: bool) -> str:
-    """ "; 2 left as they were: 1 not correctable (too long), 1 ignored", or "" if none was."""
-    counts: dict[str, int] = {}
-    for iv in intervals:
-        if iv.status != ("to_correct" if detect_only else "corrected"):
-            counts[iv.status] = counts.get(iv.status, 0) + 1
-    if not counts:
-        return ""
-    parts = [f"{n} {outcome.STATUS_PHRASES[status]}" for status, n in sorted(counts.items())]
-    verb = "will be left as they are" if detect_only else "left as they were"
-    return f"; {plural(sum(counts.values()), 'interval')} {verb}: " + ", ".join(parts)
 
 
 def _skip(chain: Chain, reason: str) -> str:

@@ -7,29 +7,14 @@ the file is saved and reopened, without recomputing anything in `draw()`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import bpy
 
 from . import properties
+from .core.refine_bvh import FrameInterval
 
 MARKER_PREFIX = "Twist "
-
-
-@dataclass(frozen=True)
-class FrameInterval:
-    """A flagged interval of one chain in scene frame numbers (inclusive)."""
-
-    bone: str
-    child: str
-    frame_start: int
-    frame_end: int
-    peak: float
-    confidence: float
-    corrected: bool
-    status: str = ""
-    """A key of core.outcome.STATUS_LABELS ("" for "corrected" or "to_correct" by `corrected`)."""
-    reason: str = ""
 
 
 def _overlaps(a_start: int, a_end: int, b_start: int, b_end: int) -> bool:

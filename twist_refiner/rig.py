@@ -1,10 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Chain rest geometry from an armature's bones, in the frames pose rotations live in.
-
-Pose rotations are relative to each bone's rest orientation, so the twist axis and the
-child's rest orientation are read from `matrix_local` and the bone heads. The axis is
-the direction to the child's head, not the bone's +Y: bones with several children or
-zero length (CMU Hips, Spine1, LeftHand) get a tail that does not point at the child.
+"""Chain rest geometry from an armature's bones: `matrix_local` and the bone heads, given to
+`core.rest.chain_geometry` (the frames pose rotations live in are explained there).
 """
 
 from __future__ import annotations
@@ -12,13 +8,10 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from .core import quaternion as Q
+from .core import rest
 from .core.chains import Chain
 from .core.engine import ChainGeometry
 from .errors import TwistError
-
-_MIN_LENGTH = 1e-6
-"""Bone heads closer than this (armature units) count as coinciding."""
 
 
 class RigError(TwistError):
@@ -67,29 +60,18 @@ def chain_geometry(armature: bpy.types.Armature, chain: Chain) -> ChainGeometry:
     if problem:
         raise RigError(f"Chain {chain.parent} > {chain.child}: {problem}")
     bones = armature.bones
-    parent = bones[chain.parent]
-    child = bones[chain.child]
-    # Inverse rotations by transposing: np.linalg.inv goes through LAPACK, which costs
-    # about a millisecond per call with the numpy that Blender 4.5 and 5.0 pin.
-    p_rot, c_rot = _rotation(parent), _rotation(child)
-    p_head = np.array(parent.head_local, dtype=float)
-    c_head = np.array(child.head_local, dtype=float)
-
-    to_child = p_rot.T @ (c_head - p_head)
-    if np.linalg.norm(to_child) < _MIN_LENGTH:
-        raise RigError(
-            f'Chain {chain.parent} > {chain.child}: the head of "{chain.child}" is at the head of '
-            f'"{chain.parent}", so there is no twist axis; pick a child that starts away from the parent'
+    parent, child = bones[chain.parent], bones[chain.child]
+    try:
+        return rest.chain_geometry(
+            chain,
+            _rotation(parent),
+            np.array(parent.head_local, dtype=float),
+            _rotation(child),
+            np.array(child.head_local, dtype=float),
+            np.array(bones[chain.grandchild].head_local, dtype=float) if chain.grandchild else None,
         )
-    axis = Q.normalize_vector(to_child)
-    child_rest = Q.from_matrix(p_rot.T @ c_rot)
-
-    grandchild_dir = np.array([0.0, 1.0, 0.0])
-    if chain.grandchild:
-        to_gc = c_rot.T @ (np.array(bones[chain.grandchild].head_local, dtype=float) - c_head)
-        if np.linalg.norm(to_gc) >= _MIN_LENGTH:
-            grandchild_dir = Q.normalize_vector(to_gc)
-    return ChainGeometry(axis=axis, child_rest=child_rest, grandchild_dir=grandchild_dir)
+    except ValueError as exc:
+        raise RigError(str(exc)) from None
 
 
 def chain_geometries(armature: bpy.types.Armature, chains: list[Chain]) -> dict[Chain, ChainGeometry]:

@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 
 from tests.core.helpers import motion_tokens
 from twist_refiner.core import bvh as B
+from twist_refiner.core import motion_text, sample, synthetic
 from twist_refiner.core import quaternion as Q
-from twist_refiner.core import sample, synthetic
 from twist_refiner.core.chains import Chain, detect_chains
 
 SMALL = """HIERARCHY\r
@@ -257,3 +257,49 @@ def test_motion_is_found_as_a_line_of_its_own():
     )
     clip = B.parse(text)
     assert clip.joints[0].name == "MOTION_root" and clip.motion.tolist() == [[1.0, 2.0, 3.0]]
+
+
+def test_motion_numbers_from_bytes_are_floats_values_and_the_line_by_line_layout():
+    """The fast scan gives exactly float() of every token, and the same lines, tokens and precision
+    as the line-by-line path."""
+    rng = np.random.default_rng(4)
+    fast_used = 0
+    for _ in range(300):
+        pieces = []
+        for _line in range(rng.integers(1, 8)):
+            tokens = [
+                f"{v:.{rng.integers(0, 8)}f}" for v in rng.normal(size=rng.integers(0, 6)) * 10.0 ** rng.integers(-3, 5)
+            ]
+            tokens += ["+1.5", "-.25", "7.", "-0.000"][: rng.integers(0, 2)]
+            pad = ["", " ", "\t", "  "]
+            pieces.append(
+                pad[rng.integers(4)]
+                + pad[1 + rng.integers(3)].join(tokens)
+                + pad[rng.integers(4)]
+                + ["\n", "\r\n", "\r"][rng.integers(3)]
+            )
+        body = "".join(pieces)[: None if rng.integers(2) else -1]
+        slow = motion_text._scan_lines(body)
+        fast = motion_text._scan_bytes(body)
+        if fast is None:
+            continue
+        fast_used += 1
+        assert np.array_equal(fast.values, np.array(body.split(), dtype=float)), repr(body)
+        assert np.array_equal(np.signbit(fast.values), np.signbit(slow.values)), repr(body)
+        assert np.array_equal(fast.line_starts, slow.line_starts), repr(body)
+        assert np.array_equal(fast.first_tokens, slow.first_tokens), repr(body)
+        assert fast.decimals == slow.decimals, repr(body)
+    assert fast_used > 250
+
+
+@pytest.mark.parametrize("token", ["1e5", "nan", "1-2", ".", "-", "1.2.3", "--1", "1+"])
+def test_other_numbers_take_the_line_by_line_path_with_floats_own_verdict(token):
+    body = f"1.0 {token} 2\n"
+    assert motion_text._scan_bytes(body) is None
+    try:
+        expected = np.array(body.split(), dtype=float)
+    except ValueError:
+        with pytest.raises(ValueError):
+            motion_text.scan(body)
+    else:
+        assert np.array_equal(motion_text.scan(body).values, expected, equal_nan=True)

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import motion_text
 from . import quaternion as Q
 from .chains import Chain
 from .engine import ChainGeometry
@@ -49,6 +50,7 @@ class BVH:
     frame_time: float
     motion: np.ndarray  # (frames, channels), as in the file
     source: str = field(default="", repr=False)  # the whole text as read ("" for a made-up clip)
+    layout: motion_text.MotionText | None = field(default=None, repr=False, compare=False)  # of the source
 
     @property
     def fps(self) -> float:
@@ -130,13 +132,43 @@ def parse(text: str) -> BVH:
     frame per line), so a file accepted here is one the importer reads the same way. Raises
     BVHError with the line and the reason: malformed layout, a channel count that does not
     match its names, a non-finite or absurd value, a Frame Time out of range.
+
+    The frame lines are read in bulk (`motion_text`) and checked as arrays; only a file that
+    fails a check is read again line by line, which finds and names the line at fault.
     """
-    lines = _lines(text)
+    start = _motion_values_start(text)
+    lines = _lines(text[:start])
     if not lines or lines[0].keyword != "hierarchy":
         raise BVHError("the file does not start with HIERARCHY", lines[0].number if lines else None)
     joints, end = _parse_hierarchy(lines)
+    frames, frame_time, _time_line = _motion_header(lines[end:])
+    fast = _frame_values(text[start:], frames, joints)
+    if fast is not None:
+        return BVH(joints, frame_time, fast.values.reshape(frames, -1), text, fast)
+    lines = _lines(text)
+    joints, end = _parse_hierarchy(lines)
     frame_time, motion = _parse_motion(lines[end:], joints)
     return BVH(joints, frame_time, motion, text)
+
+
+def _frame_values(body: str, frames: int, joints: list[Joint]) -> motion_text.MotionText | None:
+    """The frame lines read in bulk, or None when any check fails (a line holding other than one
+    frame's values, a value that is not a number or out of range)."""
+    width = sum(len(j.channels) for j in joints)
+    if width == 0:
+        return None
+    try:
+        found = motion_text.scan(body)
+    except ValueError:
+        return None
+    per_line = np.diff(np.append(found.first_tokens, found.values.size))
+    rows = per_line[per_line > 0]
+    if rows.size != frames or (rows != width).any():
+        return None
+    with np.errstate(invalid="ignore"):
+        if not (np.abs(found.values.reshape(frames, width)) <= _value_limits(joints)).all():
+            return None
+    return found
 
 
 _LINE_TEXT = re.compile(r"[^\r\n]*(?:\r\n|\r|\n)|[^\r\n]+$")
@@ -239,8 +271,8 @@ def _parse_hierarchy(lines: list[_Line]) -> tuple[list[Joint], int]:
     raise BVHError("the file ends inside HIERARCHY, before MOTION", lines[-1].number)
 
 
-def _parse_motion(lines: list[_Line], joints: list[Joint]) -> tuple[float, np.ndarray]:
-    """Frame Time and the (frames, channels) values, one frame per line, each value in range."""
+def _motion_header(lines: list[_Line]) -> tuple[int, float, _Line]:
+    """The frame count and Frame Time after MOTION (`lines` start at MOTION), and the Frame Time line."""
     frames_line = _expect(lines, 1, "frames:", 2)
     try:
         frames = int(frames_line.words[1])
@@ -251,7 +283,12 @@ def _parse_motion(lines: list[_Line], joints: list[Joint]) -> tuple[float, np.nd
     time_line = _expect(lines, 2, "frame", 3)
     if time_line.words[1].lower() != "time:":
         raise BVHError("expected Frame Time: SECONDS", time_line.number)
-    frame_time = _number(time_line, time_line.words[2], *FRAME_TIME_RANGE, "Frame Time (seconds)")
+    return frames, _number(time_line, time_line.words[2], *FRAME_TIME_RANGE, "Frame Time (seconds)"), time_line
+
+
+def _parse_motion(lines: list[_Line], joints: list[Joint]) -> tuple[float, np.ndarray]:
+    """Frame Time and the (frames, channels) values, one frame per line, each value in range."""
+    frames, frame_time, time_line = _motion_header(lines)
     rows = lines[3:]
     width = sum(len(j.channels) for j in joints)
     if len(rows) != frames:
@@ -279,10 +316,15 @@ def _is_number(word: str) -> bool:
     return True
 
 
+def _value_limits(joints: list[Joint]) -> np.ndarray:
+    """Per motion column, the largest magnitude read: MAX_ANGLE for rotations, MAX_DISTANCE otherwise."""
+    return np.array([MAX_ANGLE if c.lower().endswith("rotation") else MAX_DISTANCE for j in joints for c in j.channels])
+
+
 def _check_motion_range(motion: np.ndarray, joints: list[Joint], rows: list[_Line]) -> None:
     """Every motion value finite and within MAX_ANGLE (rotations) or MAX_DISTANCE (positions)."""
     names = [f"{j.name} {c}" for j in joints for c in j.channels]
-    limits = np.array([MAX_ANGLE if n.lower().endswith("rotation") else MAX_DISTANCE for n in names])
+    limits = _value_limits(joints)
     with np.errstate(invalid="ignore"):
         bad = ~(np.abs(motion) <= limits)
     if bad.any():
@@ -312,7 +354,6 @@ def read(path) -> BVH:
 DEFAULT_DECIMALS = 6
 """Decimals for a clip that has no text of its own, or whose values are all integers."""
 
-_FRACTION = re.compile(r"\.(\d+)")
 _SPACE = re.compile(r"(\s+)")
 
 
@@ -322,26 +363,29 @@ def write(path, bvh: BVH, columns: Iterable[int] | None = None, decimals: int | 
         f.write(dumps(bvh, columns, decimals))
 
 
-def dumps(bvh: BVH, columns: Iterable[int] | None = None, decimals: int | None = None) -> str:
+def dumps(
+    bvh: BVH, columns: Iterable[int] | None = None, decimals: int | None = None, original: BVH | None = None
+) -> str:
     """The BVH text of `bvh`.
 
     A clip that was read keeps its text: only tokens in `columns` (motion columns; None
     means all) whose value moved by half a unit of the printed precision or more are
     rewritten, with the file's own number of decimals. A made-up clip (no source text)
-    is written in full with `decimals` (default 6).
+    is written in full with `decimals` (default 6). `original`: the clip as parsed from
+    `bvh.source`, if the caller has it (it is parsed again otherwise).
     """
     if not bvh.source:
         return _generate(bvh, DEFAULT_DECIMALS if decimals is None else decimals)
-    original = parse(bvh.source)
+    if original is None or original.source is not bvh.source:
+        original = parse(bvh.source)
     if original.motion.shape != bvh.motion.shape:
         raise BVHError(
             f"the motion is {bvh.motion.shape[0]} x {bvh.motion.shape[1]} values but the file's layout is "
             f"{original.motion.shape[0]} x {original.motion.shape[1]}; the text cannot be kept"
         )
     start = _motion_values_start(bvh.source)
-    body = bvh.source[start:]
-    if decimals is None:
-        decimals = max((len(m) for m in _FRACTION.findall(body)), default=0) or DEFAULT_DECIMALS
+    layout = original.layout or motion_text.scan(bvh.source[start:])
+    decimals = (layout.decimals or DEFAULT_DECIMALS) if decimals is None else decimals
     count = bvh.motion.shape[1]
     cols = np.arange(count) if columns is None else np.unique(np.fromiter(columns, dtype=int))
     if cols.size == 0:
@@ -354,26 +398,44 @@ def dumps(bvh: BVH, columns: Iterable[int] | None = None, decimals: int | None =
         return bvh.source
     flat = frames * count + cols[which]
     values = bvh.motion.reshape(-1)[flat]
+    return _rewrite(bvh.source, start, layout, flat, values, decimals)
 
-    lines = body.splitlines(keepends=True)
-    counts = np.fromiter((len(line.split()) for line in lines), dtype=np.int64, count=len(lines))
-    firsts = np.concatenate(([0], np.cumsum(counts)[:-1]))
-    line_of = np.searchsorted(firsts, flat, side="right") - 1
+
+def _rewrite(text: str, start: int, layout: motion_text.MotionText, flat, values, decimals: int) -> str:
+    """`text` with the motion tokens numbered `flat` (from `start`) set to `values`; only their lines are split."""
+    line_of = np.searchsorted(layout.first_tokens, flat, side="right") - 1
+    out, done = [], 0
     for line_index in np.unique(line_of).tolist():
-        pieces = _SPACE.split(lines[line_index])
+        begin, end = (start + int(x) for x in layout.line_starts[line_index : line_index + 2])
+        pieces = _SPACE.split(text[begin:end])
         positions = [k for k, piece in enumerate(pieces) if piece and not piece.isspace()]
         here = line_of == line_index
-        for token, value in zip((flat[here] - firsts[line_index]).tolist(), values[here].tolist(), strict=True):
+        first = int(layout.first_tokens[line_index])
+        for token, value in zip((flat[here] - first).tolist(), values[here].tolist(), strict=True):
             pieces[positions[token]] = f"{value:.{decimals}f}"
-        lines[line_index] = "".join(pieces)
-    return bvh.source[:start] + "".join(lines)
+        out += [text[done:begin], "".join(pieces)]
+        done = end
+    return "".join([*out, text[done:]])
+
+
+_MOTION = re.compile(r"(?:^|(?<=[\r\n]))[ \t\f\v]*MOTION[ \t\f\v]*(?:\r\n|\r|\n|$)", re.I)
+"""The first line that is the one word MOTION (a joint may be called "MOTION_capture")."""
 
 
 def _motion_values_start(text: str) -> int:
-    """Offset of the first motion value: the line after MOTION's Frames and Frame Time lines."""
-    lines = _lines(text)
-    k = next(k for k, line in enumerate(lines) if line.words == [line.words[0]] and line.keyword == "motion")
-    return lines[k + 3].start if k + 3 < len(lines) else len(text)
+    """Offset of the first motion value: after MOTION's Frames and Frame Time lines (the
+    end of the text when there is no MOTION line or they are missing)."""
+    motion = _MOTION.search(text)
+    if motion is None:
+        return len(text)
+    pos, found = motion.end(), 0
+    for line in _LINE_TEXT.finditer(text, pos):
+        if line.group().split():
+            found += 1
+        pos = line.end()
+        if found == 2:
+            return pos
+    return len(text)
 
 
 def _generate(bvh: BVH, decimals: int) -> str:
@@ -481,3 +543,19 @@ def local_from_pose(rest: np.ndarray, pose: np.ndarray) -> np.ndarray:
     The inverse of the importer's `R_rest⁻¹ · Euler(channels) · R_rest`.
     """
     return Q.multiply(Q.multiply(rest, pose), Q.conjugate(rest))
+
+
+def pose_from_local(rest: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """Pose-bone rotations from BVH local rotations: R_rest* ⊗ q_local ⊗ R_rest, as the importer sets them."""
+    return Q.multiply(Q.multiply(Q.conjugate(rest), local), rest)
+
+
+def apply_pose_change(bvh: BVH, index: int, rest: np.ndarray, old_pose: np.ndarray, new_pose: np.ndarray) -> None:
+    """Rewrite joint `index`'s rotation channels for a change of its pose-bone rotations.
+
+    The importer sets pose = R_rest⁻¹ · R_bvh · R_rest, so the file's new rotation is
+    (R_rest · Δ · R_rest⁻¹) · R_bvh with Δ = pose_new · pose_old⁻¹; frames left alone get
+    Δ = identity and keep their values.
+    """
+    delta = Q.multiply(new_pose, Q.conjugate(old_pose))
+    bvh.set_local_rotations(index, Q.multiply(local_from_pose(rest, delta), bvh.local_rotations(index)))

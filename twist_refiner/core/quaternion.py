@@ -11,6 +11,10 @@ import numpy as np
 
 _EPS = 1e-12
 
+CHANGE_EPS = 1e-6
+"""Radians (about 6e-5°): a frame whose rotation moved less than this is left exactly as it
+was. Re-normalizing a quaternion read from float32 keys moves it by up to ~3e-8 rad."""
+
 
 def identity(shape: tuple[int, ...] = ()) -> np.ndarray:
     """Identity rotations of the given leading shape."""
@@ -130,6 +134,14 @@ def make_continuous(q: np.ndarray, axis: int = -2) -> np.ndarray:
     flips = np.cumsum(dots < 0.0, axis=0) % 2
     q[1:] *= np.where(flips[..., None] == 1, -1.0, 1.0)
     return np.moveaxis(q, 0, axis)
+
+
+def moved(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per row: did unit rotations a and b differ by more than CHANGE_EPS?
+
+    |a·b| = cos(angle / 2): one dot product, cheaper than the angle itself.
+    """
+    return np.abs(np.einsum("ij,ij->i", a, b)) < np.cos(0.5 * CHANGE_EPS)
 
 
 def twist_angle(q: np.ndarray, axis: np.ndarray) -> np.ndarray:

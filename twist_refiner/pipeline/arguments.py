@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -27,7 +28,7 @@ class UsageError(Exception):
     """A bad argument; the message says which and why (exit status 2)."""
 
 
-def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+def build_parser(prog: str = PROG, worker_noun: str = "Blender processes") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=prog,
         description=(
@@ -75,7 +76,19 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     parser.add_argument(
         "--detect-only", action="store_true", help="only flag intervals: write the report, no output files"
     )
-    parser.add_argument("--jobs", "-j", type=int, default=1, metavar="N", help="parallel Blender processes (default 1)")
+    parser.add_argument("--jobs", "-j", type=int, default=1, metavar="N", help=f"parallel {worker_noun} (default 1)")
+    parser.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="send one task per file to a running Dask cluster (workers need the twist-refiner package and "
+        "`distributed`; .bvh only, without Blender)",
+    )
+    parser.add_argument(
+        "--bvh-through-blender",
+        action="store_true",
+        help="read and write .bvh files through Blender's importer instead of the built-in reader (same "
+        "result, about 10x slower; .fbx and .blend always go through Blender)",
+    )
     parser.add_argument("--report", metavar="PATH", help="write a JSON report of the run to PATH")
     parser.add_argument("--overwrite", action="store_true", help="replace output files that already exist")
     return parser
@@ -125,6 +138,7 @@ class Options:
     chains_source: str
     detect_only: bool
     overwrite: bool
+    bvh_through_blender: bool = False
 
     @property
     def settings(self) -> engine.RefineSettings:
@@ -151,12 +165,20 @@ class Request:
     jobs: int
     report: str | None
     options: Options
+    scheduler: str | None = None
 
 
 def validate(args: argparse.Namespace) -> Request:
     """Check every option's value; raises UsageError with the first problem."""
     if args.jobs < 1:
         raise UsageError("--jobs must be at least 1")
+    if args.scheduler is not None:
+        if not re.fullmatch(r"(tcp|tls)://[^\s/:]+:\d+", args.scheduler):
+            raise UsageError(f"--scheduler {args.scheduler!r}: expected tcp://HOST:PORT")
+        if args.jobs != 1:
+            raise UsageError("--jobs does not apply with --scheduler: the cluster's workers run the files")
+        if args.bvh_through_blender:
+            raise UsageError("--bvh-through-blender does not apply with --scheduler: the cluster runs without Blender")
     for name, option in SETTING_OPTIONS.items():  # the engine's own range check, one setting at a time
         try:
             engine.check_settings(dataclasses.replace(engine.RefineSettings(), **{name: getattr(args, name)}))
@@ -172,9 +194,16 @@ def validate(args: argparse.Namespace) -> Request:
         if problem:
             raise UsageError(f"--report {args.report}: {problem}")
     options = Options(
-        args.threshold, args.estimator, args.max_interval, chains, args.chains, args.detect_only, args.overwrite
+        args.threshold,
+        args.estimator,
+        args.max_interval,
+        chains,
+        args.chains,
+        args.detect_only,
+        args.overwrite,
+        args.bvh_through_blender,
     )
-    return Request(list(args.inputs), output_dir, args.recursive, args.jobs, args.report, options)
+    return Request(list(args.inputs), output_dir, args.recursive, args.jobs, args.report, options, args.scheduler)
 
 
 def print_usage_error(parser: argparse.ArgumentParser, message: str) -> int:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import re
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -21,8 +20,8 @@ import numpy as np
 
 from .. import action_data, anim_io, checks, refine
 from ..core import bvh as core_bvh
-from ..core import quaternion as Q
 from .files import FileError, Item
+from .steps import error_message
 
 FBX_EXPORT = {
     "use_selection": False,
@@ -65,19 +64,6 @@ def quiet():
         os.close(saved)
 
 
-_CAUSE = re.compile(r"^\w+(?:Error|Exception)\b")
-"""A Python exception line ("ValueError: cannot convert float NaN to integer")."""
-
-
-def blender_message(exc: BaseException) -> str:
-    """The line that says why, from what Blender put in an exception: an operator's error
-    carries the importer's whole traceback and then its own "Location: .../ops.py:109"."""
-    lines = [line.strip() for line in str(exc).splitlines()]
-    lines = [line for line in lines if line and not line.startswith("Location:")]
-    causes = [line for line in lines if _CAUSE.match(line)]
-    return (causes or lines or [type(exc).__name__])[-1]
-
-
 # --- Reading -----------------------------------------------------------------------------
 
 
@@ -93,7 +79,7 @@ def _read_blend(path: str) -> None:
         with quiet():
             bpy.ops.wm.open_mainfile(filepath=path, load_ui=False, use_scripts=False)
     except RuntimeError as exc:
-        raise FileError(f"cannot open the .blend: {blender_message(exc)}") from None
+        raise FileError(f"cannot open the .blend: {error_message(exc)}") from None
 
 
 def empty_file() -> None:
@@ -124,7 +110,7 @@ def _run_importer(name: str, call: Callable[[], set[str]]) -> None:
         with quiet():
             result = call()
     except Exception as exc:  # the importers raise plain Exceptions on bad input
-        raise FileError(f"Blender's {name} importer failed: {blender_message(exc)}") from None
+        raise FileError(f"Blender's {name} importer failed: {error_message(exc)}") from None
     if result != {"FINISHED"}:
         raise FileError(f"Blender's {name} importer did not finish")
 
@@ -209,12 +195,8 @@ def _write_blend(tmp: Path) -> None:
 
 
 def refined_bvh_text(obj, clip: core_bvh.BVH, before: dict[str, action_data.BoneKeys], changed: list[str]) -> str:
-    """The input's text with the changed joints' rotation channels recomputed.
-
-    The importer sets pose = R_rest⁻¹ · R_bvh · R_rest, so the file's new rotation is
-    (R_rest · Δ · R_rest⁻¹) · R_bvh with Δ = pose_new · pose_old⁻¹ the change refine made;
-    frames refine left alone get Δ = identity and keep their exact values.
-    """
+    """The input's text with the changed joints' rotation channels recomputed from the
+    change refine made to their pose rotations (`core.bvh.apply_pose_change`)."""
     after = read_rotations(obj, changed)
     columns: list[int] = []
     for name in changed:
@@ -227,8 +209,6 @@ def refined_bvh_text(obj, clip: core_bvh.BVH, before: dict[str, action_data.Bone
         except core_bvh.BVHError as exc:
             raise FileError(str(exc)) from None
         rest = core_bvh.rest_rotations(np.array(obj.data.bones[name].matrix_local, dtype=float)[:3, :3])
-        delta = Q.multiply(new.quaternions(), Q.conjugate(old.quaternions()))
-        local_delta = core_bvh.local_from_pose(rest, delta)
-        clip.set_local_rotations(i, Q.multiply(local_delta, clip.local_rotations(i)))
+        core_bvh.apply_pose_change(clip, i, rest, old.quaternions(), new.quaternions())
         columns += cols
     return core_bvh.dumps(clip, columns)

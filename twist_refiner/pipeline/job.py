@@ -5,67 +5,31 @@
 
 from __future__ import annotations
 
-import os
-import threading
 import time
-import traceback
-from pathlib import Path
 
 import bpy
 
 from .. import action_data, anim_io, refine, rig_chains
 from ..core import bvh as core_bvh
 from ..errors import TwistError
-from . import formats
+from . import bvh_direct, formats, steps
 from .arguments import Options
-from .files import FileError, Item, temp_output
+from .files import FileError, Item
 from .report import ArmatureRecord, FileRecord, IntervalRecord
-
-interrupted = threading.Event()
-"""Set by Ctrl-C or SIGTERM. Blender turns an exception raised inside an operator (an
-importer, say) into a RuntimeError, so the flag is what tells an interrupt apart."""
-
-NO_CHAINS = "no recognizable joint chains (bone names unknown; pass --chains FILE.json)"
 
 
 def process(item: Item, options: Options) -> FileRecord:
     """Process one file; returns its report record. Never raises for a bad file."""
-    _reraise_interrupt()  # an interrupt that Blender swallowed (raised inside one of its handlers)
-    t_start = time.perf_counter()
-    record = FileRecord(item.input, item.format)
-    try:
-        if item.problem:
-            raise FileError(item.problem)
-        output = Path(item.output)
-        if not options.detect_only and output.exists() and not options.overwrite:
-            record.status = "skipped"
-            record.error = f"{output} exists; use --overwrite to replace it"
-            return record
-        _refine_file(item, options, record)
-        record.status = "ok"
-    except FileError as exc:
-        _reraise_interrupt()
-        record.error = str(exc)
-        record.nothing_written()
-    except (OSError, RuntimeError, ValueError, KeyError) as exc:
-        _reraise_interrupt()
-        record.error = f"{type(exc).__name__}: {formats.blender_message(exc)}"
-        record.traceback = traceback.format_exc(limit=6)
-        record.nothing_written()
-    finally:
-        record.seconds.total = time.perf_counter() - t_start
-        for name in ("import_", "engine", "export", "total"):
-            setattr(record.seconds, name, round(getattr(record.seconds, name), 4))
-    return record
-
-
-def _reraise_interrupt() -> None:
-    if interrupted.is_set():
-        raise KeyboardInterrupt from None
+    return steps.process(item, options, _refine_file)
 
 
 def _refine_file(item: Item, options: Options, record: FileRecord) -> None:
-    """Load, refine and (unless detect-only) write one file, timing each step into `record`."""
+    """Load, refine and (unless detect-only) write one file, timing each step into `record`.
+
+    BVH in and out goes through the BVH path without Blender unless `--bvh-through-blender`."""
+    if item.format == "bvh" and not options.bvh_through_blender:
+        bvh_direct.refine_file(item, options, record)
+        return
     t0 = time.perf_counter()
     clip = formats.load(item)
     record.seconds.import_ = time.perf_counter() - t0
@@ -73,19 +37,10 @@ def _refine_file(item: Item, options: Options, record: FileRecord) -> None:
     t0 = time.perf_counter()
     refined, before = _refine_armatures(clip, options, record)
     record.seconds.engine = time.perf_counter() - t0
-    _count(record, refined, options.detect_only)
+    steps.count(record, options.detect_only)
 
     if not options.detect_only:
-        t0 = time.perf_counter()
-        output = Path(item.output)
-        output.parent.mkdir(parents=True, exist_ok=True)
-        with temp_output(output) as tmp:
-            formats.write(item, tmp, clip, refined, before)
-            if output.exists() and not options.overwrite:
-                raise FileError(f"{output} appeared during the run; not replaced without --overwrite")
-            os.replace(tmp, output)
-        record.output = str(output)
-        record.seconds.export = time.perf_counter() - t0
+        steps.write_output(item, options, record, lambda tmp: formats.write(item, tmp, clip, refined, before))
 
 
 def _refine_armatures(
@@ -104,7 +59,7 @@ def _refine_armatures(
         record.armatures.append(entry)
         chains = list(options.chains if options.chains is not None else rig_chains.chains_for_object(obj))
         if not chains:
-            entry.skipped = NO_CHAINS
+            entry.skipped = steps.NO_CHAINS
             continue
         entry.chains = chains
         if clip is not None and not options.detect_only:
@@ -148,13 +103,3 @@ def _frame_count(clip: core_bvh.BVH | None, action) -> int:
     if clip is not None:
         return clip.frame_count
     return round(action.frame_range[1] - action.frame_range[0]) + 1
-
-
-def _count(record: FileRecord, refined: list[formats.Refined], detect_only: bool) -> None:
-    counts = record.counts
-    counts.armatures = len(refined)
-    counts.chains = sum(len(e.chains) for e in record.armatures)
-    counts.intervals = len(record.intervals)
-    counts.corrected = 0 if detect_only else sum(iv.corrected for iv in record.intervals)
-    counts.bones_flagged = len({iv.bone for iv in record.intervals})
-    counts.bones_changed = sum(len(r.summary.bones_changed) for r in refined)

@@ -104,8 +104,15 @@ def _start(workdir: Path, n: int, share: list[int], items: list[Item], options: 
             }
         )
     )
+    # The worker's own temp folder inside the run's: what it leaves there (Blender's session
+    # folder, when it is stopped before it can remove it) goes with the run's folder.
+    scratch = workdir / f"tmp{n}"
+    scratch.mkdir()
+    env = {**os.environ, "TMPDIR": str(scratch)}
     with open(log, "wb") as out:
-        proc = subprocess.Popen([*command, WORKER_FLAG, str(job)], stdin=subprocess.DEVNULL, stdout=out, stderr=out)
+        proc = subprocess.Popen(
+            [*command, WORKER_FLAG, str(job)], stdin=subprocess.DEVNULL, stdout=out, stderr=out, env=env
+        )
     return _Worker(proc, share, partial, log)
 
 

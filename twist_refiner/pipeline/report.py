@@ -277,8 +277,8 @@ def done_line(summary: dict, wall: float, report_path: str | None) -> str:
     )
 
 
-def run_report(blender: str, settings: dict, records: list[FileRecord], summary: dict) -> dict:
-    """The whole `--report` document."""
+def run_report(blender: str | None, settings: dict, records: list[FileRecord], summary: dict) -> dict:
+    """The whole `--report` document (`blender` is None for the console command without Blender)."""
     return {
         "tool": TOOL,
         "blender": blender,

@@ -1,0 +1,198 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Whole libraries: the BVH path without Blender against the Blender path, side by side in one run.
+
+    .venvs/bpy45/bin/python benchmarks/library_speed.py [--limit N] [--repeat 10] [--no-dask]
+
+Over the CMU clips in ../shared/data/cmu (all 98 by default, each with seeded injected
+twist errors, as the tests draw them), every run exactly as a user starts it:
+1. `batch.py --bvh-through-blender --jobs 1` (Blender's importer) and `batch.py --jobs 1`
+   (the BVH path): files/s and their ratio;
+2. the BVH path at `--jobs 2` against `--jobs 1`;
+3. peak RSS of the batch process (`--jobs 1`) over the clips, and over the same clips listed
+   REPEAT times (REPEAT folders of links, `--recursive`): memory must stay flat;
+4. the `twist-refiner` command on a Dask cluster started here (a scheduler and two workers on
+   127.0.0.1, from .venvs/dask), its files/s, and whether its outputs are byte for byte the
+   local run's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from twist_refiner.core import bvh as B  # noqa: E402
+from twist_refiner.core import sample  # noqa: E402
+
+CMU = REPO.parent / "shared" / "data" / "cmu"
+DASK_BIN = REPO / ".venvs" / "dask" / "bin"
+
+
+def prepare(files: list[Path], folder: Path) -> None:
+    """The clips with seeded twist errors (one stream over the sorted clips, as the accuracy tests)."""
+    rng = np.random.default_rng(0)
+    folder.mkdir()
+    for path in files:
+        twisted, _errors, columns = sample.with_twist_errors(B.read(path), rng)
+        B.write(folder / path.name, twisted, columns)
+
+
+def batch(args: list[str], out: Path, work: Path) -> tuple[dict, float]:
+    """Run the batch script; returns its report and the process's peak RSS (MB)."""
+    report = work / f"{out.name}.json"
+    command = [sys.executable, "twist_refiner/batch.py", "--", *args, "--output", str(out), "--report", str(report)]
+    proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode not in (0, 1):
+        raise SystemExit(f"batch failed ({proc.returncode}): {proc.stderr.read().decode()[-2000:]}")
+    proc.stderr.close()
+    return json.loads(report.read_text()), usage.ru_maxrss / 1024.0
+
+
+def digests(folder: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.rglob("*.bvh"))
+    }
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def dask_cluster(work: Path, workers: int = 2):
+    """A scheduler and `workers` workers on 127.0.0.1 (the Dask venv, this checkout on PYTHONPATH)."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    address = f"tcp://127.0.0.1:{free_port()}"
+    logs = open(work / "dask.log", "wb")  # noqa: SIM115 (closed below)
+    start = {"stdout": logs, "stderr": subprocess.STDOUT, "env": env, "start_new_session": True}
+    procs = [subprocess.Popen([str(DASK_BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port",
+                               address.rsplit(":", 1)[1], "--no-dashboard"], **start)]  # fmt: skip
+    procs += [
+        subprocess.Popen([str(DASK_BIN / "dask"), "worker", address, "--nthreads", "1", "--no-dashboard"], **start)
+        for _ in range(workers)
+    ]
+    try:
+        wait = (
+            f"import distributed; c = distributed.Client({address!r}, timeout='60s'); "
+            f"c.wait_for_workers({workers}, timeout=60); c.close()"
+        )
+        subprocess.run([str(DASK_BIN / "python"), "-c", wait], check=True, env=env, timeout=120)
+        yield address, env
+    finally:
+        for proc in procs:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGTERM)
+        for proc in procs:
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+        logs.close()
+
+
+def command_run(args: list[str], env: dict) -> float:
+    """The `twist-refiner` command (the Dask venv's Python); returns its wall seconds."""
+    t0 = time.perf_counter()
+    result = subprocess.run(
+        [str(DASK_BIN / "python"), "-m", "twist_refiner.pipeline.cli", *args], env=env, cwd=REPO, capture_output=True
+    )
+    wall = time.perf_counter() - t0
+    if result.returncode not in (0, 1):
+        raise SystemExit(f"twist-refiner failed ({result.returncode}): {result.stderr.decode()[-2000:]}")
+    return wall
+
+
+def rate(report: dict) -> float:
+    return report["summary"]["files_per_second"]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--limit", type=int, default=0, help="only the first N clips (default: all)")
+    parser.add_argument("--repeat", type=int, default=10, help="times the clips are listed for the memory run")
+    parser.add_argument("--no-dask", action="store_true", help="leave out the Dask run")
+    args = parser.parse_args()
+    if not CMU.is_dir():
+        print(f"skipped: no CMU clips at {CMU}")
+        return 0
+    files = sorted(CMU.glob("*.bvh"))[: args.limit or None]
+    import bpy
+
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="twist_refiner_bench_user_"))
+    work = Path(tempfile.mkdtemp(prefix="twist_refiner_library_"))
+    try:
+        clips = work / "clips"
+        prepare(files, clips)
+        frames = sum(B.read(p).frame_count for p in clips.glob("*.bvh"))
+        print(
+            f"Blender {bpy.app.version_string}, {len(files)} CMU clips, {frames} frames, injected errors, "
+            f"{os.cpu_count()} CPUs"
+        )
+        blender, rss_blender = batch([str(clips), "--bvh-through-blender"], work / "blender", work)
+        direct1, rss1 = batch([str(clips)], work / "direct1", work)
+        direct2, _ = batch([str(clips), "--jobs", "2"], work / "direct2", work)
+        print(f"{'run':<40} {'wall s':>7} {'files/s':>8} {'peak RSS MB':>12}")
+        for label, rep, rss in (
+            ("Blender path, --jobs 1", blender, rss_blender),
+            ("BVH path, --jobs 1", direct1, rss1),
+            ("BVH path, --jobs 2", direct2, None),
+        ):
+            s = rep["summary"]
+            shown = f"{rss:12.0f}" if rss is not None else f"{'':>12}"
+            print(f"{label:<40} {s['wall_seconds']:7.1f} {s['files_per_second']:8.2f} {shown}")
+        print(f"BVH path / Blender path at --jobs 1: {rate(direct1) / rate(blender):.1f}x (goal 10x)")
+        print(f"BVH path --jobs 2 / --jobs 1: {rate(direct2) / rate(direct1):.2f}x (goal 1.8x)")
+        same = digests(work / "direct1") == digests(work / "direct2")
+        print(f"--jobs 2 outputs byte-identical to --jobs 1: {same}")
+
+        many = work / "many"
+        for k in range(args.repeat):
+            (many / f"copy{k}").mkdir(parents=True)
+            for p in clips.glob("*.bvh"):
+                (many / f"copy{k}" / p.name).symlink_to(p)
+        repeated, rss_many = batch([str(many), "--recursive"], work / "repeated", work)
+        print(
+            f"peak RSS, --jobs 1: {rss1:.0f} MB for {len(files)} clips, {rss_many:.0f} MB for the same clips listed "
+            f"{args.repeat} times ({repeated['summary']['files']} files, {rate(repeated):.2f} files/s)"
+        )
+        shutil.rmtree(work / "repeated", ignore_errors=True)
+
+        if args.no_dask or not (DASK_BIN / "dask").exists():
+            print("Dask: skipped (no .venvs/dask; `make test-dask` makes it)" if not args.no_dask else "Dask: left out")
+            return 0
+        with dask_cluster(work) as (address, env):
+            local = command_run([str(clips), "--output", str(work / "local")], env)
+            remote = command_run([str(clips), "--output", str(work / "remote"), "--scheduler", address], env)
+        same = digests(work / "local") == digests(work / "remote") and digests(work / "local") == digests(
+            work / "direct1"
+        )
+        print(
+            f"twist-refiner, local --jobs 1: {len(files) / local:.2f} files/s; Dask, 2 workers on 127.0.0.1: "
+            f"{len(files) / remote:.2f} files/s; outputs byte-identical to the local runs: {same}"
+        )
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,133 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The BVH path without Blender (numpy only): the importer's rest frames, refining, the kept text.
+
+The comparison with Blender's own importer is in tests/blender/test_bvh_path.py.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from twist_refiner.core import bvh as B
+from twist_refiner.core import bvh_import, engine, refine_bvh, sample, synthetic
+from twist_refiner.core import quaternion as Q
+from twist_refiner.core.chains import Chain, detect_chains
+
+
+def twisted_walk(seed: int = 0, seconds: float = 2.0):
+    clean = sample.walk(seconds=seconds, seed=seed)
+    clean = B.parse(B.dumps(clean))  # a clip that was read, so the text is kept
+    twisted, errors, columns = sample.with_twist_errors(clean, np.random.default_rng(seed))
+    return clean, B.parse(B.dumps(twisted, columns)), errors
+
+
+def test_bone_matrices_take_y_onto_the_bone_and_are_rotations():
+    rng = np.random.default_rng(1)
+    directions = Q.normalize_vector(rng.normal(size=(500, 3)))
+    # Near and at -Y, where Blender's formula switches branches.
+    directions = np.concatenate(
+        (directions, Q.normalize_vector(np.array([[1e-3, -1.0, 0.0], [2e-4, -1.0, 2e-4], [0.0, -1.0, 0.0]])))
+    )
+    m = bvh_import.bone_rotations(directions)
+    assert np.abs(m[..., :, 1] - directions).max() < 1e-6
+    # Blender's series near -Y (1 + y below 6.1e-3) is exact to about 1e-5 relative, as its float32 is.
+    assert np.abs(np.einsum("nij,nik->njk", m, m) - np.eye(3)).max() < 1e-4
+    assert np.abs(np.linalg.det(m) - 1.0).max() < 1e-4
+    assert np.array_equal(m[-1], np.diag([-1.0, -1.0, 1.0]))
+
+
+def test_tails_follow_the_importers_rules():
+    clip = sample.walk(seconds=0.1)
+    heads = B.rest_heads(clip)
+    tails = bvh_import.rest_tails(clip, heads)
+    for i, joint in enumerate(clip.joints):
+        kids = clip.children(i)
+        if joint.end_site is not None:
+            expected = heads[i] + joint.end_site
+        elif kids:
+            expected = heads[kids].mean(axis=0)
+        else:
+            expected = heads[i]
+        if np.linalg.norm(expected - heads[i]) <= bvh_import.ZERO_LENGTH:
+            expected = expected + np.array([0.0, bvh_import.ZERO_TAIL, 0.0])
+        assert np.allclose(tails[i], expected), joint.name
+
+
+def test_refining_removes_the_errors_and_keeps_every_other_token():
+    clean, twisted, errors = twisted_walk()
+    result = refine_bvh.refine_bvh(twisted)
+    refined = B.parse(result.text)
+    for name, mask in synthetic.error_masks(errors, clean.frame_count).items():
+        i = clean.index(name)
+        error = np.degrees(Q.angle_between(refined.local_rotations(i), clean.local_rotations(i)))[mask]
+        assert error.max() < 0.01, name
+    assert set(result.bones_changed) <= {n for e in errors for n in (e.chain.parent, e.chain.child)}
+    before, after = twisted.source.split(), result.text.split()
+    moved = {k for k, (a, b) in enumerate(zip(before, after, strict=True)) if a != b}
+    start = len(twisted.source[: B._motion_values_start(twisted.source)].split())
+    allowed = {
+        start + f * twisted.motion.shape[1] + c
+        for n in result.bones_changed
+        for c in twisted.rotation_columns(twisted.index(n))
+        for f in range(twisted.frame_count)
+    }
+    assert moved and moved <= allowed
+    assert twisted.source == B.dumps(twisted)  # the input clip was not changed
+    assert all(iv.frame_start >= refine_bvh.FIRST_FRAME for ivs in result.intervals.values() for iv in ivs)
+
+
+def test_the_importers_frames_give_what_the_files_own_frames_give():
+    """Rest frames only change the coordinates the engine works in, not its answer: the same
+    engine on the file's joint frames (rest = identity) corrects the same way to 1e-9°."""
+    _clean, twisted, _errors = twisted_walk(seed=3)
+    result = refine_bvh.refine_bvh(twisted)
+    chains = detect_chains(B.bone_records(twisted)).chains
+    names = {n for c in chains for n in (c.parent, c.child)}
+    rotations = {n: twisted.local_rotations(twisted.index(n)) for n in names}
+    geometries = {c: B.chain_geometry(twisted, c) for c in chains}
+    expected, results = engine.refine_chains(rotations, chains, geometries, fps=twisted.fps)
+    for name in names:
+        i = twisted.index(name)
+        angle = np.degrees(Q.angle_between(result.clip.local_rotations(i), expected[name]))
+        assert angle.max() < 1e-9, name
+    assert {c: [(iv.first + 1, iv.last + 1) for iv in r.intervals] for c, r in results.items()} == {
+        c: [(iv.frame_start, iv.frame_end) for iv in ivs] for c, ivs in result.intervals.items()
+    }
+
+
+def test_detect_only_changes_nothing_and_a_clean_clip_comes_back_as_it_was():
+    _clean, twisted, _errors = twisted_walk()
+    found = refine_bvh.refine_bvh(twisted, detect_only=True)
+    assert found.clip is None and found.text is None and found.bones_changed == []
+    assert any(found.intervals.values()) and "nothing was changed" in found.message
+    clean = B.parse(B.dumps(sample.walk(seconds=1.0)))
+    result = refine_bvh.refine_bvh(clean)
+    assert result.text == clean.source and result.message.startswith("No twist errors found on")
+
+
+@pytest.mark.parametrize(
+    "chain, message",
+    [
+        (Chain("LeftArm", "Nope"), 'no bone named "Nope"'),
+        (Chain("LeftArm", "LeftArm"), "is both parent and child"),
+        (Chain("LeftForeArm", "LeftArm"), "is not below"),
+    ],
+)
+def test_bad_chains_are_refused_with_the_reason(chain, message):
+    with pytest.raises(refine_bvh.RefineError, match=message):
+        refine_bvh.refine_bvh(sample.walk(seconds=0.2), chains=[chain])
+
+
+def test_a_chain_over_a_rotating_bone_is_skipped_with_a_warning():
+    clip = sample.walk(seconds=0.5)
+    result = refine_bvh.refine_bvh(clip, chains=[Chain("LeftShoulder", "LeftForeArm"), Chain("LeftArm", "LeftForeArm")])
+    assert result.chains == [Chain("LeftArm", "LeftForeArm")]
+    assert any('"LeftArm" between them rotates' in w for w in result.warnings)
+
+
+def test_too_short_a_clip_is_refused():
+    clip = sample.walk(seconds=0.5)
+    short = B.BVH(clip.joints, clip.frame_time, clip.motion[:2].copy())
+    with pytest.raises(refine_bvh.RefineError, match="at least 3"):
+        refine_bvh.refine_bvh(short)

@@ -1,0 +1,272 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Refine a BVH clip without Blender: the same engine call, on the same rotations, as through Blender.
+
+`refine_bvh` builds the armature Blender's importer would make (`bvh_import`), runs
+`engine.refine_chains` on the chain bones' pose rotations exactly as `refine.refine_object`
+does on the imported action, and maps the corrected rotations back into the file's own text
+(`bvh.apply_pose_change`, then `bvh.dumps`, which rewrites only the changed values). Frames are
+numbered from 1, where Blender's importer puts the file's first frame, so the intervals read
+the same on both paths. The checks and messages are the ones `refine_object` gives.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+from . import bvh as B
+from . import engine, outcome, rate_advice, rest
+from . import quaternion as Q
+from .bvh_import import ImportedRig, import_rig, pose_rotations
+from .chains import Chain, detect_chains
+
+FIRST_FRAME = 1
+"""Blender's importer keys the file's first frame on frame 1 (its default frame_start)."""
+
+
+class RefineError(ValueError):
+    """The clip cannot be refined as asked; the message is for the user."""
+
+
+@dataclass(frozen=True)
+class FrameInterval:
+    """A flagged interval of one chain in frame numbers (inclusive)."""
+
+    bone: str
+    child: str
+    frame_start: int
+    frame_end: int
+    peak: float
+    confidence: float
+    corrected: bool
+    status: str = ""
+    """A key of core.outcome.STATUS_LABELS ("" for "corrected" or "to_correct" by `corrected`)."""
+    reason: str = ""
+
+
+@dataclass
+class BVHRefinement:
+    """What `refine_bvh` did: intervals per chain, the bones it changed and the refined clip."""
+
+    chains: list[Chain]
+    intervals: dict[Chain, list[FrameInterval]]
+    bones_changed: list[str]
+    message: str
+    clip: B.BVH | None  # the refined copy (None with detect_only), its text kept from the input
+    columns: list[int] = field(default_factory=list)  # motion columns rewritten
+    original: B.BVH | None = field(default=None, repr=False)  # the input, as parsed
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def text(self) -> str | None:
+        """The refined file: the input's text with only the changed values rewritten."""
+        return None if self.clip is None else B.dumps(self.clip, self.columns, original=self.original)
+
+
+def count(n: int, word: str) -> str:
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
+def summary_message(
+    intervals: list[FrameInterval], chain_count: int, bones_changed: list[str], seconds: float, detect_only: bool
+) -> tuple[str, float]:
+    """The one-line summary of a run, as the operator reports it and the batch records it, and the
+    largest offset it corrected (or found)."""
+    applied = [iv for iv in intervals if iv.corrected] if not detect_only else []
+    shown = applied if not detect_only else intervals
+    largest = max((abs(iv.peak) for iv in shown), default=0.0)
+    if not intervals:
+        message = f"No twist errors found on {count(chain_count, 'chain')}, {seconds:.2f} s"
+    elif detect_only:
+        bones = len({iv.bone for iv in intervals})
+        message = (
+            f"Found {count(len(intervals), 'interval')} on {count(bones, 'bone')}, "
+            f"largest {largest:.0f}°, {seconds:.2f} s; nothing was changed"
+        )
+    else:
+        message = (
+            f"Refined {count(len(applied), 'interval')} on {count(len(bones_changed), 'bone')}, "
+            f"largest {largest:.0f}°, {seconds:.2f} s"
+        )
+    return message + _left_alone(intervals, detect_only), largest
+
+
+def _left_alone(intervals: list[FrameInterval], detect_only: bool) -> str:
+    """ "; 2 left as they were: 1 not correctable (too long), 1 ignored", or "" if none was."""
+    counts: dict[str, int] = {}
+    for iv in intervals:
+        if iv.status != ("to_correct" if detect_only else "corrected"):
+            counts[iv.status] = counts.get(iv.status, 0) + 1
+    if not counts:
+        return ""
+    parts = [f"{n} {outcome.STATUS_PHRASES[status]}" for status, n in sorted(counts.items())]
+    verb = "will be left as they are" if detect_only else "left as they were"
+    return f"; {count(sum(counts.values()), 'interval')} {verb}: " + ", ".join(parts)
+
+
+def detected_chains(clip: B.BVH, rig: ImportedRig | None = None) -> list[Chain]:
+    """The chains automatic detection finds on the armature the importer would make."""
+    return detect_chains((rig or import_rig(clip)).bone_records()).chains
+
+
+def _between(rig: ImportedRig, parent: int, child: int) -> list[int] | None:
+    """Bones strictly between `parent` and `child`; None when `child` is not below `parent`."""
+    out = []
+    bone = int(rig.parents[child])
+    while bone >= 0 and bone != parent:
+        out.append(bone)
+        bone = int(rig.parents[bone])
+    return out if bone >= 0 else None
+
+
+def _skip(chain: Chain, reason: str) -> str:
+    return f"Skipped chain {chain.parent} > {chain.child}: {reason}"
+
+
+def _geometry(rig: ImportedRig, chain: Chain) -> engine.ChainGeometry:
+    """The chain's rest geometry; ValueError with the reason when its bones cannot give one."""
+    missing = [n for n in (chain.parent, chain.child, chain.grandchild) if n and n not in rig.names]
+    if missing:
+        raise ValueError("the armature has no bone named " + ", ".join(f'"{n}"' for n in missing))
+    if chain.parent == chain.child:
+        raise ValueError(f'"{chain.parent}" is both parent and child')
+    p, c = rig.index(chain.parent), rig.index(chain.child)
+    if _between(rig, p, c) is None:
+        raise ValueError(f'"{chain.child}" is not below "{chain.parent}" in the hierarchy')
+    g = rig.heads[rig.index(chain.grandchild)] if chain.grandchild else None
+    try:
+        return rest.chain_geometry(chain, rig.matrices[p], rig.heads[p], rig.matrices[c], rig.heads[c], g)
+    except ValueError as exc:
+        raise ValueError(str(exc).removeprefix(f"Chain {chain.parent} > {chain.child}: ")) from None
+
+
+def _usable(clip: B.BVH, rig: ImportedRig, chains: list[Chain], name: str, warnings: list[str]):
+    """The chains that can be refined and their geometry; each one left out is said why, in the
+    words `refine.refine_object` uses. Raises RefineError when none is left."""
+    geometries = {}
+    for chain in chains:
+        try:
+            geometries[chain] = _geometry(rig, chain)
+        except ValueError as exc:
+            warnings.append(_skip(chain, str(exc)))
+    chains = [c for c in chains if c in geometries]
+
+    def rotates(i: int) -> bool:
+        return any(c.lower().endswith("rotation") for c in clip.joints[i].channels)
+
+    used = [c for c in chains if rotates(rig.index(c.parent)) and rotates(rig.index(c.child))]
+    if not used:
+        if chains:
+            names = ", ".join(sorted({n for c in chains for n in (c.parent, c.child)}))
+            raise RefineError(f'Action "{name}" has no rotation curves on the chain bones ({names})')
+        raise RefineError(f'None of the chains of "{name}" can be refined: ' + "; ".join(warnings))
+    if len(used) < len(chains):
+        names = ", ".join(f"{c.parent} > {c.child}" for c in chains if c not in used)
+        warnings.append(f"Skipped chains without rotation keys: {names}")
+    kept = []
+    for chain in used:
+        moving = [i for i in _between(rig, rig.index(chain.parent), rig.index(chain.child)) if rotates(i)]
+        if moving:
+            warnings.append(_skip(chain, ", ".join(f'"{rig.names[i]}"' for i in moving) + " between them rotates"))
+        else:
+            kept.append(chain)
+    if not kept:
+        raise RefineError(
+            "Every chain spans a rotating bone between parent and child; pick direct children in the Twist panel"
+        )
+    return kept, {c: geometries[c] for c in kept}
+
+
+def _frame_intervals(results, detect_only: bool, bounds: outcome.Limits) -> dict[Chain, list[FrameInterval]]:
+    """Chain -> the engine's intervals in frame numbers, each with its outcome."""
+    out = {}
+    for chain, result in results.items():
+        rows = []
+        for iv in result.intervals:
+            what = outcome.classify(
+                iv.first,
+                iv.last,
+                iv.corrected,
+                ignored=False,
+                detect_only=detect_only,
+                limits=bounds,
+                confidence=iv.confidence,
+            )
+            first, last = iv.first + FIRST_FRAME, iv.last + FIRST_FRAME
+            rows.append(
+                FrameInterval(
+                    chain.parent,
+                    chain.child,
+                    first,
+                    last,
+                    iv.peak,
+                    iv.confidence,
+                    iv.corrected,
+                    what.status,
+                    what.reason,
+                )
+            )
+        out[chain] = rows
+    return out
+
+
+def refine_bvh(
+    clip: B.BVH,
+    settings: engine.RefineSettings | None = None,
+    *,
+    chains: list[Chain] | None = None,
+    detect_only: bool = False,
+    name: str = "clip",
+) -> BVHRefinement:
+    """Detect (and unless `detect_only`, remove) twist errors in `clip`; `clip` itself is not changed.
+
+    settings: None for the defaults. chains: None for automatic detection. name: what the
+    messages call the armature (the importer names it after the file). Raises RefineError (or
+    bvh.BVHError for a joint without three rotation channels) with a message for the user.
+    """
+    t0 = time.perf_counter()
+    settings = settings or engine.RefineSettings()
+    rig = import_rig(clip)
+    chains = list(detected_chains(clip, rig) if chains is None else chains)
+    if not chains:
+        raise RefineError(f'No joint chains found on "{name}"; give the chains')
+    warnings: list[str] = []
+    used, geometries = _usable(clip, rig, chains, name, warnings)
+    if clip.frame_count < 3:
+        raise RefineError(
+            f"The chain bones have {clip.frame_count} keyed frame(s) in the action; refining needs at least 3"
+        )
+    bones = list(dict.fromkeys(n for c in used for n in (c.parent, c.child)))
+    rotations = {n: pose_rotations(clip, rig, rig.index(n)) for n in bones}
+    fps = clip.fps
+    try:
+        current, results = engine.refine_chains(rotations, used, geometries, fps=fps, settings=settings)
+    except ValueError as exc:
+        raise RefineError(str(exc)) from None
+    bounds = outcome.Limits(
+        clip.frame_count,
+        max(1, round(settings.max_interval * fps)),
+        settings.max_interval,
+        fps,
+        False,
+        settings.min_confidence,
+    )
+    intervals = _frame_intervals(results, detect_only, bounds)
+    too_long = rate_advice.too_long_count(results, bounds)
+    if too_long:
+        rates = rate_advice.correcting_rates(
+            rotations, used, geometries, settings=settings, fps=fps, spacing=1.0, range_limited=False
+        )
+        warnings.append(rate_advice.advice(too_long, bounds, rates))
+    changed = [] if detect_only else [n for n in bones if Q.moved(current[n], rotations[n]).any()]
+    out = None
+    columns: list[int] = []
+    if not detect_only:
+        out = B.BVH(clip.joints, clip.frame_time, clip.motion.copy(), clip.source)
+        for bone in changed:
+            i = rig.index(bone)
+            B.apply_pose_change(out, i, B.rest_rotations(rig.matrices[i]), rotations[bone], current[bone])
+            columns += out.rotation_columns(i)
+    flat = [iv for ivs in intervals.values() for iv in ivs]
+    message, _largest = summary_message(flat, len(used), changed, time.perf_counter() - t0, detect_only)
+    return BVHRefinement(used, intervals, changed, message, out, columns, clip, warnings)

@@ -1,0 +1,83 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""BVH in, BVH out, without Blender: the core's reader, the armature Blender's importer would
+make, the same engine call (`core.refine_bvh`), and the layout-keeping writer.
+
+The report reads as the Blender path's does: one armature named after the file, its chains,
+intervals in frames counted from 1, the same messages. The console command (`cli`) runs this
+for every .bvh; the batch in Blender runs it too unless `--bvh-through-blender` is given.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from ..core import bvh as core_bvh
+from ..core import refine_bvh
+from . import steps
+from .arguments import Options
+from .files import FileError, Item
+from .report import ArmatureRecord, FileRecord, IntervalRecord
+
+NEEDS_BLENDER = "{fmt} files need Blender: run the batch in Blender (blender -b --python twist_refiner/batch.py -- ...)"
+
+
+def process(item: Item, options: Options) -> FileRecord:
+    """Process one file without Blender; .fbx and .blend are reported as needing Blender."""
+    return steps.process(item, options, refine_file)
+
+
+def read(path: str) -> core_bvh.BVH:
+    """The parsed clip; FileError with the reason (the Blender path's messages) when it cannot be read."""
+    if Path(path).stat().st_size == 0:
+        raise FileError("the file is empty")
+    try:
+        clip = core_bvh.read(path)
+    except (core_bvh.BVHError, OSError) as exc:
+        raise FileError(f"not a readable BVH: {exc}") from None
+    if clip.frame_count < 1:
+        raise FileError("the BVH has no frames")
+    return clip
+
+
+def refine_file(item: Item, options: Options, record: FileRecord) -> None:
+    """Read, refine and (unless detect-only) write one .bvh, timing each step into `record`."""
+    if item.format != "bvh":
+        raise FileError(NEEDS_BLENDER.format(fmt=f".{item.format}"))
+    t0 = time.perf_counter()
+    clip = read(item.input)
+    record.seconds.import_ = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    name = Path(item.input).stem  # the importer names the armature and its action after the file
+    first = refine_bvh.FIRST_FRAME
+    entry = ArmatureRecord(name, name, [float(first), float(first + clip.frame_count - 1)])
+    record.armatures.append(entry)
+    chains = list(options.chains if options.chains is not None else refine_bvh.detected_chains(clip))
+    if not chains:
+        entry.skipped = steps.NO_CHAINS
+        raise FileError(f'no armature could be refined ("{name}": {entry.skipped})')
+    entry.chains = chains
+    try:
+        result = refine_bvh.refine_bvh(
+            clip, options.settings, chains=chains, detect_only=options.detect_only, name=name
+        )
+    except (refine_bvh.RefineError, core_bvh.BVHError) as exc:
+        raise FileError(f'"{name}": {exc}') from None
+    entry.intervals = [IntervalRecord.from_interval(iv) for c in chains for iv in result.intervals.get(c, [])]
+    entry.bones_changed = list(result.bones_changed)
+    entry.message = result.message
+    record.intervals += entry.intervals
+    record.warnings += [f'"{name}": {w}' for w in result.warnings]
+    record.counts.frames = clip.frame_count
+    steps.count(record, options.detect_only)
+    record.seconds.engine = time.perf_counter() - t0
+
+    if not options.detect_only:
+        text = result.text
+        steps.write_output(item, options, record, lambda tmp: _write_text(tmp, text))
+
+
+def _write_text(path: Path, text: str) -> None:
+    with open(path, "w", encoding="utf-8", newline="") as f:
+        f.write(text)

@@ -1,0 +1,40 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""`twist-refiner INPUT... --output DIR [options]`: the batch without Blender.
+
+The console command a `pip install` of the repository gives. Same options, report and exit
+statuses as the batch in Blender (`drive.run`, `arguments`, `report`, `pool`), with the BVH path
+without Blender for every .bvh; .fbx and .blend files are reported as needing Blender.
+`--jobs N` runs worker processes of this command, `--scheduler` a Dask cluster.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from . import bvh_direct, drive
+
+PROG = "twist-refiner"
+ROOT = Path(__file__).resolve().parents[2]
+"""The folder that holds the twist_refiner package (site-packages, or the repository)."""
+
+
+def _worker_command() -> list[str]:
+    """This command in a new process of the same Python, with the same package."""
+    code = (
+        f"import sys; sys.path.insert(0, {str(ROOT)!r}); from twist_refiner.pipeline import cli; sys.exit(cli.main())"
+    )
+    return [sys.executable, "-c", code]
+
+
+BACKEND = drive.Backend(bvh_direct.process, _worker_command, None, "worker processes")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The console command; returns its exit status."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    return drive.no_traceback(lambda: drive.run(args, PROG, BACKEND), PROG)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
