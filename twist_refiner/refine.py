@@ -4,7 +4,7 @@ operator and the batch.
 
 Order matters for the user's data: validate everything (`_validate`, `_usable_chains`),
 read every key (`_samples`), run the engine (`_detect`), plan every write (`_plan_writes`),
-and only then write (`_write`), all or nothing; then say what was done (`_message`) and
+and only then write (`_write`), all or nothing; then say what was done (`refine_bvh.summary_message`) and
 store the results with the action.
 """
 

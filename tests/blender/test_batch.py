@@ -283,7 +283,7 @@ def test_interrupt_leaves_no_partial_output(tmp_path):
     time.sleep(0.5)
     processes = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True, check=True).stdout
     assert str(scratch) not in processes  # every worker has ended
-    assert not any(scratch.iterdir()), list(scratch.rglob('*'))  # and the run's job files are gone
+    assert not any(scratch.iterdir()), list(scratch.rglob("*"))  # and the run's job files are gone
 
 
 # --- FBX and .blend -----------------------------------------------------------------------
