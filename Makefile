@@ -131,6 +131,8 @@ bench: setup
 		echo "=== $$py"; \
 		$$py benchmarks/operator_speed.py && $$py benchmarks/batch_speed.py || exit 1; \
 	done
+	$(MAKE) --no-print-directory $(DASK_STAMP)
+	$(PY45) benchmarks/library_speed.py
 
 clean:
 	rm -rf build dist .pytest_cache .hypothesis
