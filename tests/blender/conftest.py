@@ -1,9 +1,24 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Fixtures of the Blender tests (helpers that are not fixtures are in helpers.py)."""
+"""Fixtures of the Blender tests (helpers that are not fixtures are in helpers.py).
+
+Every module here needs Blender's `bpy` (a .venvs/bpy* venv): without it none is collected,
+and the header of the run says why.
+"""
 
 from __future__ import annotations
 
+import importlib.util
+
 import pytest
+
+HAVE_BPY = importlib.util.find_spec("bpy") is not None
+collect_ignore_glob = [] if HAVE_BPY else ["test_*.py"]
+
+
+def pytest_report_header(config: pytest.Config) -> str | None:
+    if HAVE_BPY:
+        return None
+    return "tests/blender: not collected, Blender's bpy module is not installed (use a .venvs/bpy* venv)"
 
 
 @pytest.fixture

@@ -1,8 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """What the Blender tests share: rotation keys read and written through foreach_get/set and
 mathutils (independently of the add-on's own key code), the injected twist error, key snapshots.
-
-Imported by test modules after their bpy check (`pytest.importorskip("bpy")`).
 """
 
 from __future__ import annotations

@@ -5,15 +5,14 @@ from __future__ import annotations
 
 import math
 
+import bpy
+import mathutils
 import numpy as np
 import pytest
 
-bpy = pytest.importorskip("bpy")
-mathutils = pytest.importorskip("mathutils")
-
-from twist_refiner import action_data, anim_io, results, rig  # noqa: E402
-from twist_refiner.core import quaternion as Q  # noqa: E402
-from twist_refiner.core.chains import Chain  # noqa: E402
+from twist_refiner import action_data, anim_io, results, rig
+from twist_refiner.core import quaternion as Q
+from twist_refiner.core.chains import Chain
 
 EULER_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
 

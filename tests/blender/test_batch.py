@@ -15,18 +15,16 @@ import sys
 import time
 from pathlib import Path
 
+import bpy
 import numpy as np
 import pytest
 
+from tests.blender.helpers import REPO, SCRIPT, run_batch
+from tests.core.helpers import digest, motion_tokens
 from twist_refiner.core import bvh as B
 from twist_refiner.core import engine, sample, synthetic
 from twist_refiner.core import quaternion as Q
 from twist_refiner.core.chains import detect_chains
-
-bpy = pytest.importorskip("bpy", reason="needs Blender's bpy module (run in a .venvs/bpy* venv)")
-
-from tests.blender.helpers import REPO, SCRIPT, run_batch  # noqa: E402
-from tests.core.helpers import digest, motion_tokens  # noqa: E402
 
 
 def make_twisted(clean_path: Path, dest: Path, seed: int) -> tuple[B.BVH, B.BVH, list]:

@@ -24,8 +24,6 @@ from hypothesis import strategies as st
 from twist_refiner.core import bvh as B
 from twist_refiner.core import sample
 
-bpy = pytest.importorskip("bpy", reason="needs Blender's bpy module (run in a .venvs/bpy* venv)")
-
 REPO = Path(__file__).resolve().parents[2]
 SCRIPT = "twist_refiner/batch.py"
 SCENES = Path(__file__).with_name("scenes.py")

@@ -3,14 +3,13 @@
 
 from __future__ import annotations
 
+import bpy
 import pytest
 
-bpy = pytest.importorskip("bpy")
-
-from tests.blender.helpers import build_armature  # noqa: E402
-from tests.core.helpers import CMU, FAMILIES, expected_chains, humanoid_bones  # noqa: E402
-from twist_refiner import rig_chains  # noqa: E402
-from twist_refiner.core.chains import Chain  # noqa: E402
+from tests.blender.helpers import build_armature
+from tests.core.helpers import CMU, FAMILIES, expected_chains, humanoid_bones
+from twist_refiner import rig_chains
+from twist_refiner.core.chains import Chain
 
 CMU_CHAINS = expected_chains(CMU)
 

@@ -19,8 +19,6 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("bpy")
-
 EXTENSION_MODULE = "bl_ext.user_default.twist_refiner"
 
 # Run in a fresh Blender process: install the zip, call the add-on's operator, disable the

@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import re
 
+import bpy
+import mathutils
 import numpy as np
 import pytest
 
-bpy = pytest.importorskip("bpy")
-mathutils = pytest.importorskip("mathutils")
-
-from tests.blender.helpers import (  # noqa: E402
+from tests.blender.helpers import (
     ARM,
     LEG,
     assert_same,
@@ -27,10 +26,10 @@ from tests.blender.helpers import (  # noqa: E402
     snapshot,
     to_quats,
 )
-from twist_refiner import anim_io, rig_chains  # noqa: E402
-from twist_refiner.core import engine  # noqa: E402
-from twist_refiner.core import quaternion as Q  # noqa: E402
-from twist_refiner.core.chains import Chain  # noqa: E402
+from twist_refiner import anim_io, rig_chains
+from twist_refiner.core import engine
+from twist_refiner.core import quaternion as Q
+from twist_refiner.core.chains import Chain
 
 INJECTED = {ARM: (30, 45, 100.0), LEG: (70, 80, -60.0)}
 """chain -> (first frame, last frame, degrees) of the twist error put into the clip."""

@@ -9,15 +9,14 @@ and written here with foreach_get/foreach_set, independently of the add-on's key
 
 from __future__ import annotations
 
+import bpy
 import numpy as np
 import pytest
 
-bpy = pytest.importorskip("bpy")
-
-from tests.blender.helpers import read_values, rotation_curves  # noqa: E402
-from twist_refiner import rig, rig_chains  # noqa: E402
-from twist_refiner.core import metrics, synthetic  # noqa: E402
-from twist_refiner.core import quaternion as Q  # noqa: E402
+from tests.blender.helpers import read_values, rotation_curves
+from twist_refiner import rig, rig_chains
+from twist_refiner.core import metrics, synthetic
+from twist_refiner.core import quaternion as Q
 
 
 def read(obj, name) -> np.ndarray:

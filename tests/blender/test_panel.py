@@ -20,9 +20,8 @@ import sys
 import traceback
 from pathlib import Path
 
+import bpy
 import pytest
-
-bpy = pytest.importorskip("bpy")
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 EDITORS = {"VIEW_3D": "VIEW3D", "GRAPH_EDITOR": "GRAPH", "DOPESHEET_EDITOR": "DOPESHEET"}

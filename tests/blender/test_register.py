@@ -3,12 +3,11 @@
 
 from __future__ import annotations
 
+import bpy
 import pytest
 
-bpy = pytest.importorskip("bpy")
-
-import twist_refiner  # noqa: E402  (after the bpy check)
-from twist_refiner import properties  # noqa: E402
+import twist_refiner
+from twist_refiner import properties
 
 RNA_PROPERTIES = (
     (bpy.types.Scene, "twist_refiner"),

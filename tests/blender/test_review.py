@@ -3,13 +3,12 @@
 
 from __future__ import annotations
 
+import bpy
 import numpy as np
 import pytest
 
-bpy = pytest.importorskip("bpy")
-
-from tests.blender.helpers import ARM, INJECTED_FOR_REVIEW, LEG, bone_quats, error_degrees, snapshot  # noqa: E402
-from twist_refiner import anim_io  # noqa: E402
+from tests.blender.helpers import ARM, INJECTED_FOR_REVIEW, LEG, bone_quats, error_degrees, snapshot
+from twist_refiner import anim_io
 
 
 def intervals_of(obj, bone: str):

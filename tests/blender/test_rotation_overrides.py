@@ -14,16 +14,14 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import bpy
 import numpy as np
 import pytest
 
+from twist_refiner import action_data, anim_io, checks, overrides, rig_chains
 from twist_refiner.core import bvh as B
 from twist_refiner.core import quaternion as Q
 from twist_refiner.core import sample
-
-bpy = pytest.importorskip("bpy", reason="needs Blender's bpy module (run in a .venvs/bpy* venv)")
-
-from twist_refiner import action_data, anim_io, checks, overrides, rig_chains  # noqa: E402
 
 ARM = ("LeftForeArm", "LeftHand")  # a chain with injected errors (seed 0)
 LEG = ("LeftUpLeg", "LeftLeg")  # another one

@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import re
 
+import bpy
 import numpy as np
 import pytest
 
-bpy = pytest.importorskip("bpy")
-
-from tests.blender.helpers import (  # noqa: E402
+from tests.blender.helpers import (
     ARM,
     INJECTED_FOR_REVIEW,
     LEG,
@@ -25,7 +24,7 @@ from tests.blender.helpers import (  # noqa: E402
     run_batch,
     snapshot,
 )
-from twist_refiner import menus, operators  # noqa: E402
+from twist_refiner import menus, operators
 
 BUILTIN = {"rna_type", "name"}
 """RNA properties every struct or property group has, described by Blender itself."""
