@@ -17,7 +17,7 @@ import bpy
 from bpy.props import EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
-from . import original, results, rig_chains
+from . import checks, original, results, rig_chains
 from .pipeline import files, report
 
 FORMATS = (("JSON", "JSON", "The batch report's JSON document"), ("CSV", "CSV", "One row per interval"))
@@ -93,12 +93,7 @@ class ANIM_OT_twist_results_export(bpy.types.Operator, ExportHelper):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        obj = context.active_object
-        action = original.results_action(obj) if obj is not None and obj.type == "ARMATURE" else None
-        if action is None or not len(action.twist_refiner_results.intervals):
-            cls.poll_message_set("No results to export: run Detect first")
-            return False
-        return True
+        return checks.poll(cls, checks.results_problem(context))
 
     def check(self, context: bpy.types.Context) -> bool:
         """Follow the chosen format with the file's extension."""

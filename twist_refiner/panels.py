@@ -17,7 +17,7 @@ from bpy.props import EnumProperty
 
 from . import anim_io, checks, menus, original, overrides, refine, rig, rig_chains
 from .core import outcome
-from .text import plural
+from .core.text import plural
 
 EDITORS = (("VIEW3D", "VIEW_3D"), ("GRAPH", "GRAPH_EDITOR"), ("DOPESHEET", "DOPESHEET_EDITOR"))
 """(class name prefix, space type) of the editors whose sidebar gets the tab."""

@@ -11,7 +11,7 @@ import bpy
 from bpy.props import EnumProperty, IntProperty
 
 from . import anim_io, checks, original, properties, results
-from .text import plural
+from .core.text import plural
 
 
 def _poll_results(cls, context: bpy.types.Context) -> bool:

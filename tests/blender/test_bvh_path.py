@@ -12,14 +12,13 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+import bpy
 import numpy as np
 import pytest
 
 from twist_refiner.core import bvh as B
 from twist_refiner.core import bvh_import, engine, refine_bvh, sample
 from twist_refiner.core import quaternion as Q
-
-bpy = pytest.importorskip("bpy", reason="needs Blender's bpy module (run in a .venvs/bpy* venv)")
 
 TOLERANCE = 1e-4
 """Degrees. Beyond it, only the Blender path's own float32 rounding: its Euler keys (NATIVE) are

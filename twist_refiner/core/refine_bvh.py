@@ -19,6 +19,7 @@ from . import engine, outcome, rate_advice, rest
 from . import quaternion as Q
 from .bvh_import import ImportedRig, import_rig, pose_rotations
 from .chains import Chain, detect_chains
+from .text import plural
 
 FIRST_FRAME = 1
 """Blender's importer keys the file's first frame on frame 1 (its default frame_start)."""
@@ -63,10 +64,6 @@ class BVHRefinement:
         return None if self.clip is None else B.dumps(self.clip, self.columns, original=self.original)
 
 
-def count(n: int, word: str) -> str:
-    return f"{n} {word}" + ("" if n == 1 else "s")
-
-
 def summary_message(
     intervals: list[FrameInterval], chain_count: int, bones_changed: list[str], seconds: float, detect_only: bool
 ) -> tuple[str, float]:
@@ -76,16 +73,16 @@ def summary_message(
     shown = applied if not detect_only else intervals
     largest = max((abs(iv.peak) for iv in shown), default=0.0)
     if not intervals:
-        message = f"No twist errors found on {count(chain_count, 'chain')}, {seconds:.2f} s"
+        message = f"No twist errors found on {plural(chain_count, 'chain')}, {seconds:.2f} s"
     elif detect_only:
         bones = len({iv.bone for iv in intervals})
         message = (
-            f"Found {count(len(intervals), 'interval')} on {count(bones, 'bone')}, "
+            f"Found {plural(len(intervals), 'interval')} on {plural(bones, 'bone')}, "
             f"largest {largest:.0f}°, {seconds:.2f} s; nothing was changed"
         )
     else:
         message = (
-            f"Refined {count(len(applied), 'interval')} on {count(len(bones_changed), 'bone')}, "
+            f"Refined {plural(len(applied), 'interval')} on {plural(len(bones_changed), 'bone')}, "
             f"largest {largest:.0f}°, {seconds:.2f} s"
         )
     return message + _left_alone(intervals, detect_only), largest
@@ -101,7 +98,7 @@ def _left_alone(intervals: list[FrameInterval], detect_only: bool) -> str:
         return ""
     parts = [f"{n} {outcome.STATUS_PHRASES[status]}" for status, n in sorted(counts.items())]
     verb = "will be left as they are" if detect_only else "left as they were"
-    return f"; {count(sum(counts.values()), 'interval')} {verb}: " + ", ".join(parts)
+    return f"; {plural(sum(counts.values()), 'interval')} {verb}: " + ", ".join(parts)
 
 
 def detected_chains(clip: B.BVH, rig: ImportedRig | None = None) -> list[Chain]:

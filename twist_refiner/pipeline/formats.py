@@ -20,6 +20,7 @@ import numpy as np
 
 from .. import action_data, anim_io, checks, refine
 from ..core import bvh as core_bvh
+from . import bvh_direct
 from .files import FileError, Item
 from .steps import error_message
 
@@ -90,12 +91,7 @@ def empty_file() -> None:
 
 def _read_bvh(path: str) -> core_bvh.BVH:
     empty_file()
-    try:
-        clip = core_bvh.read(path)
-    except (core_bvh.BVHError, OSError) as exc:
-        raise FileError(f"not a readable BVH: {exc}") from None
-    if clip.frame_count < 1:
-        raise FileError("the BVH has no frames")
+    clip = bvh_direct.read(path)
     _run_importer("BVH", lambda: bpy.ops.import_anim.bvh(filepath=path, rotate_mode="NATIVE", update_scene_fps=True))
     return clip
 

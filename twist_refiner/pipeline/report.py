@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from ..core.chains import Chain
-from ..text import plural
+from ..core.text import plural
 
 TOOL = "twist_refiner batch"
 STATUSES = ("ok", "error", "skipped")
