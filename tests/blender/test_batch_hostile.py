@@ -231,7 +231,28 @@ def test_a_chain_listed_twice_is_refused(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_a_file_over_the_time_limit_is_stopped_and_reported(tmp_path):
+    inputs = [twisted_file(tmp_path / f"{k}.bvh", seed=k) for k in range(2)]
+    report = tmp_path / "r.json"
+    result = run_batch(*inputs, "--output", tmp_path / "out", "--timeout", "0.01", "--report", report)
+    assert result.returncode == 1, output_of(result)
+    data = report_of(report)
+    assert [r["error"] for r in data["files"]] == ["stopped: it took longer than --timeout 0.01 s"] * 2
+    assert data["settings"]["timeout"] == 0.01 and not leftovers(tmp_path)
+    assert not list((tmp_path / "out").rglob("*.bvh"))
+
+
 # --- Killed and interrupted runs ---------------------------------------------------------------
+
+
+def wait_for_line(proc: subprocess.Popen, start: str) -> None:
+    """Read the run's output up to its line starting with `start` (Blender may print its own first)."""
+    seen = ""
+    for line in proc.stdout:
+        seen += line
+        if line.startswith(start):
+            return
+    raise AssertionError(f"no line starting with {start!r}: {seen}")
 
 
 def children_of(pid: int) -> list[int]:
@@ -263,7 +284,7 @@ def test_workers_stop_when_the_parent_is_killed_and_the_next_run_leaves_no_temp_
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
     )  # fmt: skip
     try:
-        assert proc.stdout.readline().startswith("[1/6]")
+        wait_for_line(proc, "[1/6]")
         workers = children_of(proc.pid)
         assert len(workers) == 2
         proc.kill()
@@ -295,7 +316,7 @@ def test_an_interrupted_run_writes_its_report(tmp_path):
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
-        assert proc.stdout.readline().startswith("[1/4]")
+        wait_for_line(proc, "[1/4]")
         proc.send_signal(signal.SIGINT)
         rest, _err = proc.communicate(timeout=60)
     finally:

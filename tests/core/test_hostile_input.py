@@ -14,6 +14,8 @@ import math
 import os
 import signal
 import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +26,10 @@ from hypothesis import strategies as st
 from twist_refiner.core import bvh as B
 from twist_refiner.core import engine, sample
 from twist_refiner.core.chains import Chain, detect_chains
-from twist_refiner.pipeline import arguments, files, report
+from twist_refiner.pipeline import arguments, files, pool, report
 
-CMU_CLIP = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "cmu" / "02_01.bvh"
+REPO = Path(__file__).resolve().parents[2]
+CMU_CLIP = REPO.parent / "shared" / "data" / "cmu" / "02_01.bvh"
 
 TWO_JOINTS = """HIERARCHY
 ROOT Hips
@@ -444,3 +447,47 @@ def test_fuzz_any_command_line_is_a_request_or_a_usage_error(tmp_path_factory, w
     else:
         engine.check_settings(request.options.settings)
         assert request.jobs >= 1 and files.folder_problem(request.output_dir) is None
+
+
+# --- The batch's worker watchdog (real worker processes, no Blender) ---------------------------
+
+WORKER = """
+import sys, time
+sys.path.insert(0, {repo!r})
+from twist_refiner.pipeline import pool, report
+def process(item, options):
+    if item.input.endswith("slow.bvh"):
+        time.sleep(3600)  # an import that never returns
+    return report.FileRecord(item.input, item.format, status="ok")
+status = pool.run_worker(sys.argv[-1], process)
+time.sleep({linger})  # Blender's module hanging in its teardown
+sys.exit(status)
+"""
+
+
+def worker_items(tmp_path: Path, names: list[str]) -> list[files.Item]:
+    items = [files.Item(str(tmp_path / n), str(tmp_path / "out" / n), "bvh") for n in names]
+    for it in items:
+        Path(it.input).write_text("x")
+    return items
+
+
+def test_a_file_that_takes_too_long_is_stopped_and_the_rest_of_its_share_goes_on(tmp_path):
+    items = worker_items(tmp_path, ["a.bvh", "slow.bvh", "z.bvh"])
+    command = [sys.executable, "-c", WORKER.format(repo=str(REPO), linger=0), "--"]
+    options = arguments.validate(arguments.build_parser().parse_args(["a.bvh", "-o", str(tmp_path)])).options
+    with time_limit(60):
+        records = pool.run_parallel(items, options, 1, command, lambda i, r: None, timeout=2.0)
+    assert [r.status for r in records] == ["ok", "error", "ok"]
+    assert records[1].error == "stopped: it took longer than --timeout 2 s"
+
+
+def test_a_worker_that_hangs_after_its_last_file_is_killed(tmp_path, monkeypatch):
+    monkeypatch.setattr(pool, "EXIT_GRACE", 1.0)
+    items = worker_items(tmp_path, ["a.bvh", "b.bvh"])
+    command = [sys.executable, "-c", WORKER.format(repo=str(REPO), linger=3600), "--"]
+    options = arguments.validate(arguments.build_parser().parse_args(["a.bvh", "-o", str(tmp_path)])).options
+    t0 = time.monotonic()
+    with time_limit(60):
+        records = pool.run_parallel(items, options, 2, command, lambda i, r: None)
+    assert [r.status for r in records] == ["ok", "ok"] and time.monotonic() - t0 < 30

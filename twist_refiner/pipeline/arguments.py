@@ -20,6 +20,8 @@ from . import files, report
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 PROG = "twist_refiner/batch.py"
+MAX_TIMEOUT = 1e6
+"""Seconds: the largest --timeout (about 11 days)."""
 SETTING_OPTIONS = {"threshold": "--threshold", "max_interval": "--max-interval"}
 """The engine settings (`engine.RefineSettings` fields) given as options."""
 
@@ -88,6 +90,12 @@ def build_parser(prog: str = PROG, worker_noun: str = "Blender processes") -> ar
         action="store_true",
         help="read and write .bvh files through Blender's importer instead of the built-in reader (same "
         "result, about 10x slower; .fbx and .blend always go through Blender)",
+    )
+    parser.add_argument(
+        "--timeout",
+        type=float,
+        metavar="SECONDS",
+        help="stop a file that takes longer than this and report it (files then run in worker processes)",
     )
     parser.add_argument("--report", metavar="PATH", help="write a JSON report of the run to PATH")
     parser.add_argument("--overwrite", action="store_true", help="replace output files that already exist")
@@ -166,6 +174,7 @@ class Request:
     report: str | None
     options: Options
     scheduler: str | None = None
+    timeout: float | None = None  # seconds per file (None: no limit)
 
 
 def validate(args: argparse.Namespace) -> Request:
@@ -179,6 +188,10 @@ def validate(args: argparse.Namespace) -> Request:
             raise UsageError("--jobs does not apply with --scheduler: the cluster's workers run the files")
         if args.bvh_through_blender:
             raise UsageError("--bvh-through-blender does not apply with --scheduler: the cluster runs without Blender")
+        if args.timeout is not None:
+            raise UsageError("--timeout does not apply with --scheduler: the cluster runs the files")
+    if args.timeout is not None and not 0 < args.timeout <= MAX_TIMEOUT:
+        raise UsageError(f"--timeout must be a number of seconds above 0 and at most {MAX_TIMEOUT:g}")
     for name, option in SETTING_OPTIONS.items():  # the engine's own range check, one setting at a time
         try:
             engine.check_settings(dataclasses.replace(engine.RefineSettings(), **{name: getattr(args, name)}))
@@ -203,7 +216,9 @@ def validate(args: argparse.Namespace) -> Request:
         args.overwrite,
         args.bvh_through_blender,
     )
-    return Request(list(args.inputs), output_dir, args.recursive, args.jobs, args.report, options, args.scheduler)
+    return Request(
+        list(args.inputs), output_dir, args.recursive, args.jobs, args.report, options, args.scheduler, args.timeout
+    )
 
 
 def print_usage_error(parser: argparse.ArgumentParser, message: str) -> int:

@@ -118,8 +118,8 @@ def _process_all(request: arguments.Request, items: list[files.Item], backend: B
             from . import cluster
 
             cluster.run_on_cluster(client, items, request.options, emit)
-        elif jobs > 1:
-            pool.run_parallel(items, request.options, jobs, backend.worker_command(), emit)
+        elif jobs > 1 or request.timeout is not None:  # a time limit is kept from outside the worker
+            pool.run_parallel(items, request.options, jobs, backend.worker_command(), emit, request.timeout)
         else:
             for i, item in enumerate(items):
                 emit(i, backend.process(item, request.options))
@@ -142,6 +142,7 @@ def _finish(request, items, finished, jobs: int, wall: float, backend: Backend, 
             "scheduler": request.scheduler,
             "output": str(request.output_dir),
             "recursive": request.recursive,
+            "timeout": request.timeout,
         }
         document = report.run_report(backend.blender, settings, records, summary)
         files.write_json_atomic(Path(request.report), document)

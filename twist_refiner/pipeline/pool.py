@@ -18,7 +18,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .arguments import EXIT_INTERRUPTED, EXIT_OK, Options
@@ -58,15 +58,19 @@ class _Worker:
     partial: Path  # JSON lines: {"index": i, "record": {...}} per finished file
     log: Path
     read: int = 0  # lines of `partial` already taken
-    done_at: float | None = None  # when the last record of its share came in
+    since: float = field(default_factory=time.monotonic)  # start, or the last record taken
+    timed_out: bool = False
 
-    def watch(self) -> None:
-        """Kill a worker that has reported its whole share and still has not exited."""
-        if self.read < len(self.share) or self.proc.poll() is not None:
+    def watch(self, timeout: float | None) -> None:
+        """Kill a worker that has reported its whole share and still has not exited, or that
+        has spent longer than `timeout` on one file."""
+        if self.proc.poll() is not None:
             return
-        if self.done_at is None:
-            self.done_at = time.monotonic()
-        elif time.monotonic() - self.done_at > EXIT_GRACE:
+        waited = time.monotonic() - self.since
+        if self.read == len(self.share) and waited > EXIT_GRACE:
+            self.proc.kill()
+        elif self.read < len(self.share) and timeout is not None and waited > timeout:
+            self.timed_out = True
             self.proc.kill()
 
     def take_finished(self, records: list[FileRecord | None], emit: Emit) -> None:
@@ -75,6 +79,8 @@ class _Worker:
             return
         with open(self.partial, encoding="utf-8") as f:
             lines = f.read().split("\n")[:-1]  # a last line without its newline is still being written
+        if len(lines) > self.read:
+            self.since = time.monotonic()
         for line in lines[self.read :]:
             entry = json.loads(line)
             index, record = entry["index"], FileRecord.from_json(entry["record"])
@@ -116,24 +122,25 @@ def _start(workdir: Path, n: int, share: list[int], items: list[Item], options: 
     return _Worker(proc, share, partial, log)
 
 
-def run_parallel(items: list[Item], options: Options, jobs: int, command: list[str], emit: Emit) -> list[FileRecord]:
-    """Process the items in `jobs` worker processes started with `command`."""
+def run_parallel(
+    items: list[Item], options: Options, jobs: int, command: list[str], emit: Emit, timeout: float | None = None
+) -> list[FileRecord]:
+    """Process the items in `jobs` worker processes started with `command`. A file that takes
+    longer than `timeout` seconds is stopped and reported; the rest of its share goes on."""
     records: list[FileRecord | None] = [None] * len(items)
     workdir = Path(tempfile.mkdtemp(prefix="twist_refiner_batch_"))
     workers: list[_Worker] = []
     try:
-        for n, share in enumerate(shares(items, jobs)):
-            workers.append(_start(workdir, n, share, items, options, command))
-        while any(w.proc.poll() is None for w in workers):
-            for w in workers:
-                w.take_finished(records, emit)
-                w.watch()
-            time.sleep(0.2)
-        for w in workers:
-            w.take_finished(records, emit)
-            for i in (i for i in w.share if records[i] is None):
-                records[i] = FileRecord.failed(items[i].input, items[i].format, w.death_note())
-                emit(i, records[i])
+        todo = shares(items, jobs)
+        while todo:
+            batch = [_start(workdir, len(workers) + n, share, items, options, command) for n, share in enumerate(todo)]
+            workers += batch
+            while any(w.proc.poll() is None for w in batch):
+                for w in batch:
+                    w.take_finished(records, emit)
+                    w.watch(timeout)
+                time.sleep(0.2)
+            todo = [rest for w in batch if (rest := _settle(w, items, records, emit, timeout))]
         return records
     except KeyboardInterrupt:
         for w in workers:
@@ -150,6 +157,23 @@ def run_parallel(items: list[Item], options: Options, jobs: int, command: list[s
                 w.proc.wait()
         remove_temps(items, [w.proc.pid for w in workers])
         shutil.rmtree(workdir, ignore_errors=True)
+
+
+def _settle(w: _Worker, items: list[Item], records: list, emit: Emit, timeout: float | None) -> list[int]:
+    """Record what an ended worker left undone; returns the files to give a new worker (the
+    rest of a share whose worker was stopped on a file that took too long)."""
+    w.take_finished(records, emit)
+    left = [i for i in w.share if records[i] is None]
+    if w.timed_out and left:
+        stuck, left = left[0], left[1:]
+        why = f"stopped: it took longer than --timeout {timeout:g} s"
+        records[stuck] = FileRecord.failed(items[stuck].input, items[stuck].format, why)
+        emit(stuck, records[stuck])
+        return left
+    for i in left:
+        records[i] = FileRecord.failed(items[i].input, items[i].format, w.death_note())
+        emit(i, records[i])
+    return []
 
 
 def _stop_with_parent(parent: int) -> None:
