@@ -308,3 +308,47 @@ def test_a_chain_whose_middle_bone_twists_is_left_alone():
     assert new["Arm"] is rotations["Arm"] and results[chain].intervals == []
     with pytest.raises(ValueError, match="middle bone"):
         engine.refine_chains(rotations, [Chain("Arm", "Hand")], {Chain("Arm", "Hand"): HINGE}, fps=120.0)
+
+
+@pytest.mark.parametrize(("onset", "back"), [(6, 4), (10, 10), (2, 3)])
+def test_a_ramped_onset_and_return_are_one_interval_with_the_whole_offset(onset, back):
+    parent, child = limb_motion(4.0, 120.0, seed=12)
+    offset = np.zeros(len(parent))
+    first, last = 150, 230
+    offset[first : last + 1] = np.radians(150.0)
+    offset[first : first + onset] *= np.arange(1, onset + 1) / (onset + 1)  # the solver turns over several frames
+    offset[last - back + 1 : last + 1] *= np.arange(back, 0, -1) / (back + 1)
+    bad_p, bad_c = engine.add_twist(parent, child, GEOMETRY, offset)
+    result = refine(bad_p, bad_c)
+    corrected = [iv for iv in result.intervals if iv.corrected]
+    assert [(iv.first, iv.last) for iv in corrected] == [(first, last)]
+    assert corrected[0].peak == pytest.approx(150.0, abs=2.0)
+    assert metrics.error_degrees(result.parent, parent).max() < 2.0
+    # no step of the corrected twist is left anywhere near the ramp's own steps
+    assert np.degrees(np.abs(Q.wrap(np.diff(Q.twist_angle(result.parent, AXIS))))).max() < 10.0
+
+
+def test_an_interval_below_the_confidence_floor_is_flagged_with_its_offset_not_corrected():
+    parent, child = limb_motion(4.0, 120.0, seed=13)
+    offset = np.zeros(len(parent))
+    offset[200:261] = np.radians(60.0)
+    offset[261:] = np.radians(13.0)  # the return falls short: weak evidence on one side
+    bad_p, bad_c = engine.add_twist(parent, child, GEOMETRY, offset)
+    result = refine(bad_p, bad_c)
+    held = [iv for iv in result.intervals if iv.first == 200]
+    assert held and not held[0].corrected and held[0].held == "low_confidence"
+    assert held[0].confidence < engine.DEFAULT_MIN_CONFIDENCE
+    assert held[0].peak == pytest.approx(60.0, abs=3.0)  # the whole offset is reported
+    np.testing.assert_allclose(result.parent[190:270], bad_p[190:270], atol=1e-12)
+    no_floor = engine.RefineSettings(min_confidence=0.0)
+    floorless = engine.refine_chain(bad_p, bad_c, GEOMETRY, fps=120.0, settings=no_floor)
+    assert [iv.corrected for iv in floorless.intervals if iv.first == 200] == [True]
+
+
+def test_held_says_why_an_interval_is_not_corrected():
+    parent, child = limb_motion(4.0, 120.0, seed=4)
+    bad_p, bad_c = inject(parent, child, [(200, len(parent) - 1, 70.0), (60, 70, -50.0)])
+    result = refine(bad_p, bad_c, keep=[(0, 40)])
+    assert {iv.first: iv.held for iv in result.intervals} == {60: "kept", 200: "unreturned"}
+    with pytest.raises(ValueError, match="min_confidence"):
+        engine.check_settings(engine.RefineSettings(min_confidence=1.5))

@@ -29,7 +29,7 @@ DEFAULT_THRESHOLD = 120.0
 DEFAULT_MAX_INTERVAL = 2.0
 """Seconds: a twist offset that does not return within this is not corrected."""
 
-DEFAULT_MIN_CONFIDENCE = 0.5
+DEFAULT_MIN_CONFIDENCE = 0.3
 """Intervals whose confidence is below this are flagged for review but not corrected."""
 
 
@@ -87,6 +87,11 @@ class RefineSettings:
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
 
 
+HELD = ("unreturned", "low_confidence", "kept")
+"""Why an interval is flagged but not corrected: its offset found no return within the longest
+interval or the clip; its confidence is below the floor; it lies outside the `keep` ranges."""
+
+
 @dataclass(frozen=True)
 class Interval:
     """One flagged run of samples with a twist offset.
@@ -100,6 +105,8 @@ class Interval:
     peak: float
     confidence: float
     corrected: bool = True
+    held: str = ""
+    """Why a flagged interval is not corrected: one of HELD, or "" when it is corrected."""
 
 
 @dataclass
@@ -646,7 +653,7 @@ def _ramps(jumps: Jumps) -> Ramps:
     return Ramps(Jumps(jumps.steps[starts], sizes, purity), members)
 
 
-def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int) -> tuple[np.ndarray, list[Interval]]:
+def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int, floor: float) -> tuple[np.ndarray, list[Interval]]:
     """Level-shift offsets (radians, (T,)) and intervals from validated, paired counter-twist jumps.
 
     Jumps on consecutive steps with one sign are one event (an onset or return that
@@ -655,7 +662,8 @@ def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int) -> tuple[np
     levels; outside, it is exactly zero, so residuals never accumulate into drift. An
     event with no partner among the clear ones may still find one among the weak steps;
     left unpaired (an offset that does not return within `max_len` samples, or before
-    the clip ends), it is flagged with its whole size but not corrected.
+    the clip ends), it is flagged with its whole size but not corrected, as is an
+    interval whose confidence is below `floor`.
     """
     offset = np.zeros(samples)
     if jumps.clear.steps.size == 0:
@@ -673,20 +681,25 @@ def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int) -> tuple[np
         run_sizes = every.sizes[rows].tolist()
         starts = (every.steps[rows] + 1).tolist()  # a jump lies between samples step and step + 1
         n = len(rows) - 1
-        levels, level = [], 0.0
+        raw, level = [], 0.0
         for k in range(n):
             level += run_sizes[k]
-            levels.append(_wrap_scalar(level) - group.closing * (k + 1) / (n + 1))
-        for value, first, end in zip(levels, starts[:-1], starts[1:], strict=True):
-            offset[first:end] += value
+            raw.append(_wrap_scalar(level))
+        levels = [value - group.closing * (k + 1) / (n + 1) for k, value in enumerate(raw)]
         purity = clear.events.purity.tolist() + weak.events.purity.tolist()
         peak = max(levels, key=abs)
         confidence = _confidence(purity[group.rows[0]], purity[group.rows[-1]], group.closing, peak, jumps.tolerance)
+        if confidence < floor:
+            # Flagged only: the offset as the onset left it, with nothing spread over it.
+            intervals.append(_interval(starts[0], starts[-1] - 1, max(raw, key=abs), confidence, "low_confidence"))
+            continue
+        for value, first, end in zip(levels, starts[:-1], starts[1:], strict=True):
+            offset[first:end] += value
         intervals.append(_interval(starts[0], starts[-1] - 1, peak, confidence))
     for k in np.flatnonzero(unpaired).tolist():
         steps = jumps.clear.steps[clear.members[k]]
         size, purity = float(clear.events.sizes[k]), float(clear.events.purity[k])
-        intervals.append(_interval(steps[0] + 1, steps[-1] + 1, size, 0.5 * purity, False))
+        intervals.append(_interval(steps[0] + 1, steps[-1] + 1, size, 0.5 * purity, "unreturned"))
     intervals.sort(key=lambda iv: (iv.first, iv.last))
     return offset, intervals
 
@@ -702,9 +715,10 @@ def _confidence(onset: float, back: float, closing: float, peak: float, toleranc
     return min(onset, back) * max(0.0, 1.0 - (closing / allowed) ** 2)
 
 
-def _interval(first: int, last: int, peak: float, confidence: float, corrected: bool = True) -> Interval:
-    """An Interval from engine units: peak in radians, confidence clipped to 0-1."""
-    return Interval(int(first), int(last), math.degrees(peak), min(max(float(confidence), 0.0), 1.0), corrected)
+def _interval(first: int, last: int, peak: float, confidence: float, held: str = "") -> Interval:
+    """An Interval from engine units: peak in radians, confidence clipped to 0-1, `held` why it is not corrected."""
+    confidence = min(max(float(confidence), 0.0), 1.0)
+    return Interval(int(first), int(last), math.degrees(peak), confidence, not held, held)
 
 
 @dataclass(frozen=True)
@@ -797,21 +811,11 @@ def _kept(offset: np.ndarray, intervals: list[Interval], keep) -> tuple[np.ndarr
     mask = np.zeros(offset.size, dtype=bool)
     for first, last in keep:
         mask[max(0, first) : last + 1] = True
-    intervals = [replace(iv, corrected=iv.corrected and bool(mask[iv.first : iv.last + 1].any())) for iv in intervals]
+    intervals = [
+        iv if not iv.corrected or mask[iv.first : iv.last + 1].any() else replace(iv, corrected=False, held="kept")
+        for iv in intervals
+    ]
     return np.where(mask, offset, 0.0), intervals
-
-
-def _floored(offset: np.ndarray, intervals: list[Interval], floor: float) -> tuple[np.ndarray, list[Interval]]:
-    """Intervals below the confidence floor left uncorrected (their offset zeroed), still flagged.
-
-    The `paper` estimator is kept as published, without a floor."""
-    low = [iv for iv in intervals if iv.corrected and iv.confidence < floor]
-    if not low:
-        return offset, intervals
-    offset = offset.copy()
-    for iv in low:
-        offset[iv.first : iv.last + 1] = 0.0
-    return offset, [replace(iv, corrected=False) if iv in low else iv for iv in intervals]
 
 
 def _refine(track: ChainTrack, limits: Limits, keep=None, jumps: ChainJumps | None = None) -> ChainResult:
@@ -824,8 +828,7 @@ def _refine(track: ChainTrack, limits: Limits, keep=None, jumps: ChainJumps | No
     else:
         if jumps is None:
             jumps = _find_jumps(Signals(*kinematic_changes(track.parent, track.composite, track.geometry)), limits)[0]
-        offset, intervals = _kinematic_offset(jumps, samples, limits.max_len)
-        offset, intervals = _floored(offset, intervals, limits.min_confidence)
+        offset, intervals = _kinematic_offset(jumps, samples, limits.max_len, limits.min_confidence)
     if keep is not None:
         offset, intervals = _kept(offset, intervals, keep)
     new_parent, new_child = add_twist(track.parent, track.child, track.geometry, -offset, carry=track.carry)

@@ -21,6 +21,7 @@ import numpy as np
 
 from . import bvh as bvh_io
 from . import engine, metrics, synthetic
+from . import quaternion as Q
 from .chains import Chain, detect_chains, with_hinges
 
 PROTOCOLS = ("plain", "natural", "hinge", "hinge natural")
@@ -95,6 +96,9 @@ class Tally:
 
     overall: metrics.ErrorStats = field(default_factory=metrics.ErrorStats)
     joints: dict[str, metrics.ErrorStats] = field(default_factory=dict)
+    away: metrics.ErrorStats = field(default_factory=metrics.ErrorStats)
+    """Error frames of injected intervals away from the clean clip's own intervals (AWAY)."""
+    away_joints: dict[str, metrics.ErrorStats] = field(default_factory=dict)
     collateral: metrics.ChangeStats = field(default_factory=metrics.ChangeStats)
     """Change on frames without injected error, outside the clean clip's own intervals."""
     clean: metrics.ChangeStats = field(default_factory=metrics.ChangeStats)
@@ -130,15 +134,13 @@ def listed_frames(skel: Skeleton, results: dict[Chain, engine.ChainResult]) -> d
     return masks
 
 
-def score_clip(
-    skel: Skeleton,
-    rng: np.random.Generator,
-    tallies: dict[str, Tally],
-    *,
-    protocol: str = "plain",
-    threshold: float = engine.DEFAULT_THRESHOLD,
-) -> None:
-    """Inject errors into one clip, refine it with each estimator in `tallies`, and score it."""
+AWAY = 0.5
+"""Seconds: an injected interval this far from every interval found in the clean clip on
+the same chain counts toward the `away` figures (the clip's real errors cannot touch it)."""
+
+
+def _inject(skel: Skeleton, rng: np.random.Generator, protocol: str):
+    """(truth, corrupted, errors) of one clip under `protocol`."""
     if protocol not in PROTOCOLS:
         raise ValueError(f"unknown protocol {protocol!r}")
     truth = skel.rotations
@@ -147,10 +149,32 @@ def score_clip(
         truth = synthetic.add_natural_motion(truth, natural, _child_axes(skel, natural), skel.fps, rng)
     targets = skel.hinges if protocol.startswith("hinge") else skel.chains
     corrupted, errors = synthetic.inject_level_shifts(truth, targets, skel.geometries, rng)
-    samples = skel.samples
-    masks = synthetic.error_masks(errors, samples)
-    none = np.zeros(samples, dtype=bool)
-    order = skel.order if protocol.startswith("hinge") else skel.chains
+    return truth, corrupted, errors
+
+
+def _is_away(err: synthetic.InjectedError, found: dict[Chain, engine.ChainResult], margin: int) -> bool:
+    return all(iv.last + margin < err.first or iv.first - margin > err.last for iv in found[err.chain].intervals)
+
+
+def score_clip(
+    skel: Skeleton,
+    rng: np.random.Generator,
+    tallies: dict[str, Tally],
+    *,
+    protocol: str = "plain",
+    threshold: float = engine.DEFAULT_THRESHOLD,
+    hinges: bool = False,
+) -> None:
+    """Inject errors into one clip, refine it with each estimator in `tallies`, and score it.
+
+    The paper's protocols refine the paper's parent-child chains, or with `hinges` every
+    chain (as the add-on does); the hinge protocols always refine every chain.
+    """
+    truth, corrupted, errors = _inject(skel, rng, protocol)
+    order = skel.order if hinges or protocol.startswith("hinge") else skel.chains
+    none = np.zeros(skel.samples, dtype=bool)
+    masks = synthetic.error_masks(errors, skel.samples)
+    margin = int(round(AWAY * skel.fps))  # noqa: RUF046
     for estimator, tally in tallies.items():
         settings = engine.RefineSettings(threshold=threshold, estimator=estimator)
         refined = engine.refine_chains(corrupted, order, skel.geometries, fps=skel.fps, settings=settings)[0]
@@ -162,16 +186,17 @@ def score_clip(
             b: np.where(listed[b][:, None], untouched[b], truth[b]) if b in listed else truth[b] for b in truth
         }
         for err in errors:
-            span = slice(err.first, err.last + 1)
-            bone = err.chain.parent
+            span, bone = slice(err.first, err.last + 1), err.chain.parent
             before = metrics.error_degrees(corrupted[bone][span], reference[bone][span])
             after = metrics.error_degrees(refined[bone][span], reference[bone][span])
             tally.overall.add(before, after)
             tally.joints.setdefault(joint_type(bone), metrics.ErrorStats()).add(before, after)
+            if _is_away(err, found, margin):
+                tally.away.add(before, after)
+                tally.away_joints.setdefault(joint_type(bone), metrics.ErrorStats()).add(before, after)
         for bone in truth:
             outside = ~listed.get(bone, none)
-            clean_frames = ~masks.get(bone, none) & outside
-            tally.collateral.add(metrics.error_degrees(refined[bone], truth[bone])[clean_frames])
+            tally.collateral.add(metrics.error_degrees(refined[bone], truth[bone])[~masks.get(bone, none) & outside])
             change = metrics.error_degrees(untouched[bone], truth[bone])
             tally.clean.add(change)
             tally.clean_outside.add(change[outside])
@@ -212,13 +237,122 @@ def run(
     protocols=PROTOCOLS,
     seeds=(0,),
     threshold: float = engine.DEFAULT_THRESHOLD,
+    hinges: bool = False,
 ) -> dict[str, dict[str, Tally]]:
-    """protocol -> estimator -> Tally over every clip and seed."""
+    """protocol -> estimator -> Tally over every clip and seed (`hinges`: see `score_clip`)."""
     results = {p: {e: Tally() for e in estimators} for p in protocols}
     for protocol in protocols:
         for seed in seeds:
             # One stream per protocol and seed: every estimator sees the same errors.
             rng = np.random.default_rng(seed)
             for skel in skeletons:
-                score_clip(skel, rng, results[protocol], protocol=protocol, threshold=threshold)
+                score_clip(skel, rng, results[protocol], protocol=protocol, threshold=threshold, hinges=hinges)
     return results
+
+
+@dataclass(frozen=True)
+class RealInterval:
+    """An interval found in a clip as it is, with its evidence (degrees).
+
+    parent_twist and child_twist: the parent's twist about the chain axis and the child's
+    (across the middle bones for a hinge chain), one sample before the interval and at its
+    peak; an error turns them by opposite amounts, so their sum barely moves. hinge: the
+    middle bones' rotation (the elbow or knee bend) at the peak, 0 for a direct chain.
+    """
+
+    clip: str
+    chain: Chain
+    interval: engine.Interval
+    parent_twist: tuple[float, float]
+    child_twist: tuple[float, float]
+    hinge: float
+
+    @property
+    def twist_sum(self) -> tuple[float, float]:
+        return tuple(float(Q.wrap_degrees(p + c)) for p, c in zip(self.parent_twist, self.child_twist, strict=True))
+
+
+def _twists(skel: Skeleton, chain: Chain, rotations: dict[str, np.ndarray]):
+    """(parent twist, child twist across the middle, middle bend), radians per sample."""
+    geom = skel.geometries[chain]
+    carry = engine.carried(geom, [rotations[m] for m in chain.middle])
+    child = rotations[chain.child] if carry is None else Q.multiply(carry, rotations[chain.child])
+    bend = np.zeros(skel.samples) if carry is None else Q.rotation_angle(carry)
+    return Q.twist_angle(rotations[chain.parent], geom.axis), Q.twist_angle(child, geom.axis_in_child), bend
+
+
+def real_intervals(skel: Skeleton, settings: engine.RefineSettings | None = None):
+    """Every interval the engine lists in the clip as it is, with evidence; and the refined rotations."""
+    settings = settings or engine.RefineSettings()
+    refined, results = engine.refine_chains(
+        skel.rotations, skel.order, skel.geometries, fps=skel.fps, settings=settings
+    )
+    out = []
+    for chain, result in results.items():
+        if not result.intervals:
+            continue
+        parent, child, bend = (np.degrees(x) for x in _twists(skel, chain, skel.rotations))
+        for iv in result.intervals:
+            span = np.abs(result.offset[iv.first : iv.last + 1])
+            peak = iv.first + (int(np.argmax(span)) if span.any() else (iv.last - iv.first) // 2)
+            before = max(iv.first - 1, 0)
+            out.append(
+                RealInterval(
+                    skel.name,
+                    chain,
+                    iv,
+                    (float(parent[before]), float(parent[peak])),
+                    (float(child[before]), float(child[peak])),
+                    float(bend[peak]),
+                )
+            )
+    return out, refined
+
+
+@dataclass(frozen=True)
+class EventCheck:
+    """What the engine made of a known real error: frames first..last of a chain's parent."""
+
+    flagged: bool
+    corrected: bool
+    largest_step: float
+    """Degrees: the largest change of the parent's twist between frames through the event, after refining."""
+    child_moved: float
+    """Degrees: the largest change of the child's global orientation there (0 when kept)."""
+
+
+def check_event(skel: Skeleton, clip: bvh_io.BVH, parent: str, first: int, last: int) -> EventCheck:
+    """Whether a known error at frames first..last of `parent`'s hinge chain is flagged and cleanly corrected."""
+    chain = next(c for c in skel.order if c.parent == parent and c.form == "hinge")
+    refined, results = engine.refine_chains(skel.rotations, skel.order, skel.geometries, fps=skel.fps)
+    # The event's interval: the largest offset listed across its frames.
+    hits = sorted(
+        (iv for iv in results[chain].intervals if iv.first <= last and iv.last >= first), key=lambda iv: -abs(iv.peak)
+    )
+    span = slice(max(first - 1, 0), last + 2)
+    twist = np.degrees(_twists(skel, chain, refined)[0][span])
+    moved = metrics.error_degrees(
+        global_rotation(clip, refined, chain.child)[span], global_rotation(clip, skel.rotations, chain.child)[span]
+    )
+    return EventCheck(
+        bool(hits),
+        bool(hits) and hits[0].corrected,
+        float(np.max(np.abs(Q.wrap_degrees(np.diff(twist))))),
+        float(moved.max()),
+    )
+
+
+def global_rotation(clip: bvh_io.BVH, rotations: dict[str, np.ndarray], joint: str) -> np.ndarray:
+    """(T, 4) orientation of `joint` in the clip's world: its ancestors' local rotations composed,
+    taken from `rotations` where given, else from the clip (BVH joint frames share the world's
+    axes at rest)."""
+    path, i = [], clip.index(joint)
+    while i >= 0:
+        path.append(i)
+        i = clip.joints[i].parent
+    total = None
+    for i in reversed(path):
+        name = clip.joints[i].name
+        q = rotations[name] if name in rotations else clip.local_rotations(i)
+        total = q if total is None else Q.multiply(total, q)
+    return total
