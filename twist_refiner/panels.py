@@ -106,6 +106,8 @@ class TWIST_UL_chains(bpy.types.UIList):
         row.prop(item, "enabled", text="")
         problem = rig.chain_problem(data.id_data, item.parent, item.child, item.grandchild)
         text = f"{item.parent or '?'} > {item.child or '?'}" + (f" > {item.grandchild}" if item.grandchild else "")
+        if item.form == "HINGE":
+            text += " (across the hinge)"
         row.label(text=text, icon="ERROR" if problem else "BONE_DATA")
 
 
@@ -311,6 +313,7 @@ class TwistChainsPanel(_TwistPanel):
             box.prop_search(item, "parent", armature, "bones", text="Parent")
             box.prop_search(item, "child", armature, "bones", text="Child")
             box.prop_search(item, "grandchild", armature, "bones", text="Grandchild")
+            box.prop(item, "form")
         for problem in rig_chains.chain_problems(armature)[:3]:
             wrapped_label(layout, context, problem, icon="ERROR")
         if not len(chain_set.chains):

@@ -172,6 +172,22 @@ class TwistRefinerSettings(bpy.types.PropertyGroup):
     )
 
 
+CHAIN_FORM_ITEMS = [
+    (
+        "DIRECT",
+        "Direct",
+        "The child takes the counter-twist; bones between parent and child must keep their rest pose",
+    ),
+    (
+        "HINGE",
+        "Across a Hinge",
+        "The bones between parent and child are a hinge (elbow, knee) that does not twist: they are carried "
+        "along unchanged and the child below them takes the counter-twist",
+    ),
+]
+"""TwistChain.form: the core's chain forms (core.chains.FORMS) as the chain list offers them."""
+
+
 class TwistChain(bpy.types.PropertyGroup):
     """One chain of a rig: parent twist checked against its child."""
 
@@ -179,6 +195,12 @@ class TwistChain(bpy.types.PropertyGroup):
     parent: StringProperty(name="Parent", description="Bone whose twist is corrected")
     child: StringProperty(name="Child", description="Bone that keeps its global orientation")
     grandchild: StringProperty(name="Grandchild", description="Bone after the child (used by the Paper estimator)")
+    form: EnumProperty(
+        name="Form",
+        description="How the child hangs from the parent",
+        items=CHAIN_FORM_ITEMS,
+        default="DIRECT",
+    )
 
 
 class TwistChainSet(bpy.types.PropertyGroup):

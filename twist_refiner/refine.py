@@ -201,13 +201,14 @@ def _usable_chains(
 
 def _without_rotating_bones_between(target: _Target, chains: list[Chain], warn: Warn) -> list[Chain]:
     """The compensation holds the child across the bones between it and the parent only
-    while they keep their rest pose: a chain over a rotating twist bone is left alone."""
+    while they keep their rest pose: a direct chain over a rotating twist bone is left alone.
+    A chain across a hinge carries its middle bones along, rotating or not."""
     obj = target.obj
     moving = {
         c: [
             b
             for b in rig.between(obj.data, c.parent, c.child)
-            if action_data.leaves_rest(target.channels, obj.pose.bones[b])
+            if not c.middle and action_data.leaves_rest(target.channels, obj.pose.bones[b])
         ]
         for c in chains
     }
@@ -231,7 +232,7 @@ def _samples(
     """The usable chains' rotations on one timeline (the union of their bones' keyed frames);
     a refine works from the kept original take when the keys are as the last run left them."""
     used, geometries, keys = usable
-    bones = list(dict.fromkeys(n for c in used for n in (c.parent, c.child)))
+    bones = list(dict.fromkeys(n for c in used for n in c.bones if keys[n] is not None))
     for name in bones:
         if keys[name].filled:
             warn(f'"{name}": its rotation channels are keyed on different frames; worked on their union')
@@ -245,6 +246,9 @@ def _samples(
     for name in bones:
         bk = keys[name]
         rotations[name] = bk.quaternions() if np.array_equal(bk.frames, timeline) else bk.sample(timeline)
+    # A hinge chain's middle bone without rotation keys keeps its rest pose throughout.
+    for name in {m for c in used for m in c.middle if keys[m] is None}:
+        rotations[name] = np.tile([1.0, 0.0, 0.0, 0.0], (len(timeline), 1))
     obj, action, channels, limits = target.obj, target.action, target.channels, target.limits
     from_original = None if detect_only else _original_rotations(obj, action, channels, bones, keys, limits, timeline)
     if from_original is not None:
@@ -537,14 +541,14 @@ def _read_chain_keys(obj, channels, chains: list[Chain], limits, warn):
     chains without rotation keys); a chain with unreadable keys is skipped with a warning."""
     keys: dict[str, action_data.BoneKeys | None] = {}
     bad: dict[str, str] = {}
-    for name in dict.fromkeys(n for c in chains for n in (c.parent, c.child)):
+    for name in dict.fromkeys(n for c in chains for n in c.bones):
         try:
             keys[name] = action_data.read_bone(channels, obj.pose.bones[name], limits)
         except action_data.KeyDataError as exc:
             bad[name] = str(exc)
     used, unkeyed = [], []
     for chain in chains:
-        problem = bad.get(chain.parent) or bad.get(chain.child)
+        problem = next((bad[n] for n in chain.bones if n in bad), None)
         if problem:
             warn(_skip(chain, problem))
         elif keys[chain.parent] is None or keys[chain.child] is None:

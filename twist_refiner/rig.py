@@ -54,9 +54,14 @@ def chain_geometry(armature: bpy.types.Armature, chain: Chain) -> ChainGeometry:
     """The rest geometry of `chain` on `armature`; raises RigError with a clear message.
 
     The child's rest orientation is taken relative to the parent across any bones in
-    between, so the compensation is exact only while those bones do not rotate.
+    between. A direct chain's compensation is exact only while those bones do not rotate;
+    a chain across a hinge names them as its middle bones, whose rest orientations (in the
+    parent's frame) let the engine carry them along, and its twist axis runs to the first
+    of them.
     """
     problem = chain_problem(armature, chain.parent, chain.child, chain.grandchild or "")
+    if not problem and chain.middle and tuple(between(armature, chain.parent, chain.child)) != chain.middle:
+        problem = "its middle bones are not the bones between parent and child"
     if problem:
         raise RigError(f"Chain {chain.parent} > {chain.child}: {problem}")
     bones = armature.bones
@@ -69,6 +74,7 @@ def chain_geometry(armature: bpy.types.Armature, chain: Chain) -> ChainGeometry:
             _rotation(child),
             np.array(child.head_local, dtype=float),
             np.array(bones[chain.grandchild].head_local, dtype=float) if chain.grandchild else None,
+            tuple((_rotation(bones[m]), np.array(bones[m].head_local, dtype=float)) for m in chain.middle),
         )
     except ValueError as exc:
         raise RigError(str(exc)) from None

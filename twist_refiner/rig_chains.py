@@ -33,10 +33,16 @@ def detect(armature: bpy.types.Armature) -> ChainDetection:
 def stored_chains(armature: bpy.types.Armature, *, enabled_only: bool = True) -> list[Chain]:
     """The chains kept in the armature's chain set, in list order (= processing order)."""
     return [
-        Chain(item.parent, item.child, item.grandchild or None)
-        for item in armature.twist_refiner_chains.chains
-        if item.enabled or not enabled_only
+        item_chain(armature, item) for item in armature.twist_refiner_chains.chains if item.enabled or not enabled_only
     ]
+
+
+def item_chain(armature: bpy.types.Armature, item) -> Chain:
+    """The Chain of a chain list item; across a hinge, the bones between parent and child are its middle."""
+    middle = ()
+    if item.form == "HINGE" and item.parent in armature.bones and item.child in armature.bones:
+        middle = tuple(rig.between(armature, item.parent, item.child) or ())
+    return Chain(item.parent, item.child, item.grandchild or None, middle)
 
 
 def chains_for_object(obj: bpy.types.Object) -> list[Chain]:
@@ -61,6 +67,7 @@ def fill(armature: bpy.types.Armature, chains: list[Chain]) -> None:
         item.parent = chain.parent
         item.child = chain.child
         item.grandchild = chain.grandchild or ""
+        item.form = "HINGE" if chain.middle else "DIRECT"
     chain_set.active_index = 0 if chains else -1
     chain_set.initialized = True
 

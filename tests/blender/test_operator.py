@@ -418,3 +418,46 @@ def test_a_missing_key_inside_a_corrected_interval_is_added(clip, capfd) -> None
     # not exactly the clean one there; the 100° twist is gone.
     err = np.degrees(Q.angle_between(bone_quats(obj, "LeftArm")[1], clean))
     assert err[29:45].max() < 10.0 and err[:29].max() < 1e-4 and err[45:].max() < 1e-4
+
+
+HINGE_ARM = Chain("LeftArm", "LeftHand", middle=("LeftForeArm",))
+
+
+def hand_matrices(obj, frames) -> np.ndarray:
+    """The hand's orientation in armature space on `frames`, as Blender evaluates the pose."""
+    scene = bpy.context.scene
+    out = []
+    for f in frames:
+        scene.frame_set(int(f))
+        out.append(np.array(obj.pose.bones["LeftHand"].matrix.to_quaternion()))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("rotate_mode", ["NATIVE", "QUATERNION"])
+def test_an_error_across_the_elbow_is_removed_through_the_operator(clip, rotate_mode) -> None:
+    """The upper arm's roll flipped, the forearm as it was, the hand turned back: the hinge chain removes it."""
+    obj = clip(rotate_mode)
+    rig_chains.fill(obj.data, [ARM, HINGE_ARM])
+    item = obj.data.twist_refiner_chains.chains[1]
+    assert item.form == "HINGE" and rig_chains.stored_chains(obj.data)[1] == HINGE_ARM
+    frames, arm = bone_quats(obj, "LeftArm")
+    _frames, forearm = bone_quats(obj, "LeftForeArm")
+    _frames, hand = bone_quats(obj, "LeftHand")
+    rows = (frames >= 40) & (frames <= 52)
+    bad_arm, bad_hand = engine.add_twist(
+        arm, hand, rig.chain_geometry(obj.data, HINGE_ARM), np.where(rows, np.radians(120.0), 0.0), [forearm]
+    )
+    write_quats(obj, "LeftArm", bad_arm, rows)
+    write_quats(obj, "LeftHand", bad_hand, rows)
+    window = frames[(frames >= 36) & (frames <= 56)]
+    hand_before = hand_matrices(obj, window)
+    forearm_keys = {k: v for k, v in snapshot(obj).items() if '"LeftForeArm"' in k[0]}
+
+    assert run(obj) == {"FINISHED"}
+    after = {k: v for k, v in snapshot(obj).items() if '"LeftForeArm"' in k[0]}
+    assert_same(forearm_keys, after)  # the hinge's own keys are untouched
+    assert np.degrees(Q.angle_between(bone_quats(obj, "LeftArm")[1], arm)).max() < 1.0
+    assert np.degrees(Q.angle_between(hand_matrices(obj, window), hand_before)).max() < 0.01
+    res = obj.animation_data.action.twist_refiner_results.intervals
+    corrected = [(iv.bone, iv.child, iv.frame_start, iv.frame_end) for iv in res if iv.status == "CORRECTED"]
+    assert corrected == [("LeftArm", "LeftHand", 40, 52)]

@@ -71,7 +71,8 @@ def apply(
         weight = chain_weights.get(chain)
         if weight is not None:
             offset = offset * weight
+        middle = [current[m] for m in chain.middle]  # a hinge chain's carried bones, never changed
         current[chain.parent], current[chain.child] = engine.add_twist(
-            current[chain.parent], current[chain.child], geometries[chain], -offset
+            current[chain.parent], current[chain.child], geometries[chain], -offset, middle
         )
     return current

@@ -27,8 +27,12 @@ def chain_geometry(
     child_rotation: np.ndarray,
     child_head: np.ndarray,
     grandchild_head: np.ndarray | None = None,
+    middle: tuple[tuple[np.ndarray, np.ndarray], ...] = (),
 ) -> ChainGeometry:
     """The geometry of `chain` from (3, 3) rest rotations and heads in one common space.
+
+    middle: (rest rotation, head) of each middle bone of a chain across a hinge, root-first;
+    the twist axis then runs to the first middle bone's head.
 
     Raises ValueError when the child's head is at the parent's (no twist axis). Inverse
     rotations are transposes: np.linalg.inv goes through LAPACK, about a millisecond per
@@ -37,10 +41,11 @@ def chain_geometry(
     p_rot = np.asarray(parent_rotation, dtype=float)
     c_rot = np.asarray(child_rotation, dtype=float)
     c_head = np.asarray(child_head, dtype=float)
-    to_child = p_rot.T @ (c_head - np.asarray(parent_head, dtype=float))
+    below, below_head = (chain.middle[0], middle[0][1]) if middle else (chain.child, c_head)
+    to_child = p_rot.T @ (np.asarray(below_head, dtype=float) - np.asarray(parent_head, dtype=float))
     if np.linalg.norm(to_child) < MIN_LENGTH:
         raise ValueError(
-            f'Chain {chain.parent} > {chain.child}: the head of "{chain.child}" is at the head of '
+            f'Chain {chain.parent} > {chain.child}: the head of "{below}" is at the head of '
             f'"{chain.parent}", so there is no twist axis; pick a child that starts away from the parent'
         )
     grandchild_dir = np.array([0.0, 1.0, 0.0])
@@ -49,5 +54,8 @@ def chain_geometry(
         if np.linalg.norm(to_gc) >= MIN_LENGTH:
             grandchild_dir = Q.normalize_vector(to_gc)
     return ChainGeometry(
-        axis=Q.normalize_vector(to_child), child_rest=Q.from_matrix(p_rot.T @ c_rot), grandchild_dir=grandchild_dir
+        axis=Q.normalize_vector(to_child),
+        child_rest=Q.from_matrix(p_rot.T @ c_rot),
+        grandchild_dir=grandchild_dir,
+        middle_rest=tuple(Q.from_matrix(p_rot.T @ np.asarray(rot, dtype=float)) for rot, _head in middle),
     )

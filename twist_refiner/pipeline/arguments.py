@@ -103,7 +103,8 @@ def build_parser(prog: str = PROG, worker_noun: str = "Blender processes") -> ar
 
 
 def load_chains(path: str) -> list[Chain]:
-    """Chains from a JSON file: a list (or {"chains": list}) of {parent, child[, grandchild]}."""
+    """Chains from a JSON file: a list (or {"chains": list}) of {parent, child[, grandchild][, middle]};
+    `middle` lists the bones between parent and child for a chain across a hinge."""
     try:
         with open(path, encoding="utf-8") as f:
             data = json.load(f)
@@ -124,6 +125,11 @@ def load_chains(path: str) -> list[Chain]:
         grandchild = item.get("grandchild") or None
         if grandchild is not None and not isinstance(grandchild, str):
             raise UsageError(f'{path}: chain {i + 1}: "grandchild" must be a bone name')
+        middle = item.get("middle") or []
+        if not isinstance(middle, list) or not all(isinstance(m, str) for m in middle):
+            raise UsageError(
+                f'{path}: chain {i + 1}: "middle" must be a list of the bone names between parent and child'
+            )
         chain = report.chain_from_json(item)
         twin = next((k for k, c in enumerate(chains) if (c.parent, c.child) == (chain.parent, chain.child)), None)
         if twin is not None:

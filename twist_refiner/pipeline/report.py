@@ -22,11 +22,15 @@ STATUSES = ("ok", "error", "skipped")
 
 
 def chain_to_json(chain: Chain) -> dict:
-    return {"parent": chain.parent, "child": chain.child, "grandchild": chain.grandchild}
+    """A chain as the report and --chains files write it; `middle` only for a chain across a hinge."""
+    out = {"parent": chain.parent, "child": chain.child, "grandchild": chain.grandchild}
+    if chain.middle:
+        out["middle"] = list(chain.middle)
+    return out
 
 
 def chain_from_json(data: dict) -> Chain:
-    return Chain(data["parent"], data["child"], data.get("grandchild") or None)
+    return Chain(data["parent"], data["child"], data.get("grandchild") or None, tuple(data.get("middle") or ()))
 
 
 @dataclass(frozen=True)
