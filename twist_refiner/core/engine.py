@@ -306,8 +306,12 @@ RAMP = 0.085
 RAMP_RATIO = 3.0
 """Neighbouring steps of one ramp differ in size by at most this factor."""
 
+BURST = 2.0
+"""Local noise above this many times the chain's own is a burst of jitter (`_stands_out`)."""
+
 LOCAL_WINDOW = 0.1
-"""Seconds on each side of a jump over which its local noise is measured (at least 4 steps)."""
+"""Seconds on each side of a jump over which its local noise is measured (at least 8 steps, so
+that at low frame rates a short error's own onset and return do not make up its neighbourhood)."""
 
 PAIRING_PASSES = (np.radians(60.0), np.radians(20.0), 0.0)
 """Smallest jump (radians) each pairing pass takes, largest first (`_paired_groups`)."""
@@ -391,7 +395,7 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     unusual = 0.5 * np.abs(common_step) + np.maximum(0.0, other_step)
     purity = np.abs(jump) / (np.abs(jump) + unusual + 1e-12)
     large = np.abs(jump) > tolerance[:, None]
-    large[large] = _stands_out(jump, first_reading, np.nonzero(large), window)
+    large[large] = _stands_out(jump, first_reading, np.nonzero(large), window, first_noise)
     found = large & (purity > PURITY)
     weak = large & (purity > PARTNER_PURITY) & ~found
     out = []
@@ -407,14 +411,18 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     return out
 
 
-def _stands_out(jump: np.ndarray, reading: np.ndarray, at: tuple[np.ndarray, np.ndarray], window: int) -> np.ndarray:
+def _stands_out(
+    jump: np.ndarray, reading: np.ndarray, at: tuple[np.ndarray, np.ndarray], window: int, noise
+) -> np.ndarray:
     """Whether each step at (chain rows, step columns) stands out from the noise of the steps around it.
 
     A chain's noise is not steady: a solver that loses a roll where the limb is straight
     jitters there for a while, and jitter paired with jitter looks like a small interval.
-    So a jump must also exceed LOCAL_FACTOR robust standard deviations of `reading`
-    (absolute counter-twist against the neighbours' median) over the `window` steps on
-    each side of it.
+    So where the noise of `reading` (absolute counter-twist against the neighbours'
+    median) over `window` steps on each side of a jump is a burst, more than BURST
+    times the chain's own `noise`, the jump must exceed LOCAL_FACTOR of those robust
+    standard deviations too. Steady noise (fast motion at a low frame rate) is the
+    chain's tolerance's business, not this check's.
     """
     rows, cols = at
     if not rows.size:
@@ -422,7 +430,8 @@ def _stands_out(jump: np.ndarray, reading: np.ndarray, at: tuple[np.ndarray, np.
     offsets = np.concatenate((np.arange(-window, 0), np.arange(1, window + 1)))
     around = np.clip(cols[:, None] + offsets, 0, jump.shape[1] - 1)
     local = 1.4826 * np.median(reading[rows[:, None], around], axis=1)
-    return np.abs(jump[rows, cols]) > LOCAL_FACTOR * local
+    burst = local > BURST * noise[rows]
+    return ~burst | (np.abs(jump[rows, cols]) > LOCAL_FACTOR * local)
 
 
 def _quiet_neighbours(suspect: np.ndarray, rows: np.ndarray):
@@ -741,7 +750,7 @@ def _checked_settings(settings: RefineSettings, fps: float) -> Limits:
     if not 0 < fps < np.inf:
         raise ValueError(f"the frame rate must be a positive finite number, not {fps!r}")
     max_len = max(1, int(round(settings.max_interval * fps)))  # noqa: RUF046 (numpy 1.x rounds to a float)
-    window = max(4, int(round(LOCAL_WINDOW * fps)))  # noqa: RUF046
+    window = max(8, int(round(LOCAL_WINDOW * fps)))  # noqa: RUF046
     ramp = max(2, math.ceil(RAMP * fps))
     return Limits(
         np.radians(settings.threshold) / fps, max_len, settings.estimator, settings.min_confidence, window, ramp

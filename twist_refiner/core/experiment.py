@@ -175,16 +175,17 @@ def score_clip(
     none = np.zeros(skel.samples, dtype=bool)
     masks = synthetic.error_masks(errors, skel.samples)
     margin = int(round(AWAY * skel.fps))  # noqa: RUF046
+    # The clean clip's own intervals as the default engine finds them: real errors. Inside
+    # them the reference is the clean clip so refined, for every estimator: a real error
+    # corrected there is not a failure to restore the clip as it was.
+    default = engine.RefineSettings(threshold=threshold)
+    cleaned, found = engine.refine_chains(truth, order, skel.geometries, fps=skel.fps, settings=default)
+    listed = listed_frames(skel, found)
+    reference = {b: np.where(listed[b][:, None], cleaned[b], truth[b]) if b in listed else truth[b] for b in truth}
     for estimator, tally in tallies.items():
         settings = engine.RefineSettings(threshold=threshold, estimator=estimator)
         refined = engine.refine_chains(corrupted, order, skel.geometries, fps=skel.fps, settings=settings)[0]
-        untouched, found = engine.refine_chains(truth, order, skel.geometries, fps=skel.fps, settings=settings)
-        listed = listed_frames(skel, found)
-        # Inside the clean clip's own intervals the reference is the clean clip refined:
-        # a real error corrected there is not a failure to restore the clip as it was.
-        reference = {
-            b: np.where(listed[b][:, None], untouched[b], truth[b]) if b in listed else truth[b] for b in truth
-        }
+        untouched = engine.refine_chains(truth, order, skel.geometries, fps=skel.fps, settings=settings)[0]
         for err in errors:
             span, bone = slice(err.first, err.last + 1), err.chain.parent
             before = metrics.error_degrees(corrupted[bone][span], reference[bone][span])
