@@ -25,8 +25,9 @@ from tests.blender.helpers import (
     rotation_curves,
     snapshot,
     to_quats,
+    write_quats,
 )
-from twist_refiner import anim_io, rig_chains
+from twist_refiner import anim_io, rig, rig_chains
 from twist_refiner.core import engine
 from twist_refiner.core import quaternion as Q
 from twist_refiner.core.chains import Chain
