@@ -31,9 +31,9 @@ ACTIVE_BOOST = 2.0
 """The active interval's shading is this much more opaque."""
 
 LINE_COLORS = {
-    "parent_before": (1.0, 0.55, 0.2, 0.45),
+    "parent_before": (1.0, 0.8, 0.55, 0.9),
     "parent_after": (1.0, 0.55, 0.2, 1.0),
-    "child_before": (0.35, 0.65, 1.0, 0.45),
+    "child_before": (0.65, 0.85, 1.0, 0.9),
     "child_after": (0.35, 0.65, 1.0, 1.0),
 }
 PLOT_SHARE = (0.46, 0.42)
@@ -183,7 +183,7 @@ def _compute(context, obj, action, kept, row) -> twist_plot.Plot | None:
     rows = twist_plot.window(before.frames, row.frame_start, row.frame_end)
     if rows.size < 2:
         return None
-    title = f"{row.bone} > {row.child}, frames {row.frame_start}-{row.frame_end}"
+    title = f"{row.bone} > {row.child}"
     return twist_plot.Plot(
         title, row.frame_start, row.frame_end, twist_plot.clip(before, rows), twist_plot.clip(after, rows), label
     )
@@ -235,8 +235,8 @@ def draw_plot() -> None:
     for name, series, attr, width in (
         ("parent_before", plot.before, "parent", 1.0),
         ("child_before", plot.before, "child", 1.0),
-        ("parent_after", plot.after, "parent", 2.0),
-        ("child_after", plot.after, "child", 2.0),
+        ("parent_after", plot.after, "parent", 2.5),
+        ("child_after", plot.after, "child", 2.5),
     ):
         points = twist_plot.to_pixels(series.frames, getattr(series, attr), box, x_range, y_range)
         _lines(shader, points, LINE_COLORS[name], width)
@@ -251,11 +251,11 @@ def _legend(plot: twist_plot.Plot, box: twist_plot.Box, y_range: tuple[float, fl
     blf.size(font, size)
     blf.color(font, 0.9, 0.9, 0.9, 1.0)
     blf.position(font, box.x + 6, box.y + box.height - size - 4, 0)
-    blf.draw(font, f"Twist about the chain axis: {plot.title}")
+    blf.draw(font, plot.title)
     line = box.y + box.height - 2 * size - 8
     for text, color in (
-        (f"parent before / {plot.after_label}", LINE_COLORS["parent_after"]),
-        (f"child before / {plot.after_label}", LINE_COLORS["child_after"]),
+        (f"parent: before (thin), {plot.after_label} (thick)", LINE_COLORS["parent_after"]),
+        (f"child: before (thin), {plot.after_label} (thick)", LINE_COLORS["child_after"]),
     ):
         blf.color(font, *color)
         blf.position(font, box.x + 6, line, 0)

@@ -27,7 +27,7 @@ STATE_ICONS = {"PENDING": "RADIOBUT_OFF", "ACCEPTED": "CHECKMARK", "IGNORED": "C
 MAX_WARNINGS = 3
 """Warnings of the last run shown above the results list (all are in the run's report)."""
 
-COLUMNS = (("Frames", 0.42), ("Bone", 0.55), ("Peak", 1.0))
+COLUMNS = (("Frames", 0.42), ("Bone", 0.5), ("Peak", 1.0))
 """Results list columns: (header, share of what is left of the row after the columns before it)."""
 
 
@@ -43,6 +43,16 @@ def row_icon(item) -> str:
     if status == "corrected":
         return "CHECKBOX_HLT"
     return STATE_ICONS.get(item.state, "NONE")
+
+
+def status_counts(intervals) -> str:
+    """ "1 corrected, 1 corrected in part, 1 ignored": what the rows are, in list order of statuses."""
+    counts: dict[str, int] = {}
+    for iv in intervals:
+        status = "ignored" if iv.state == "IGNORED" and not iv.applied else iv.status.lower()
+        counts[status] = counts.get(status, 0) + 1
+    phrases = {**outcome.STATUS_PHRASES, "to_correct": "to correct"}
+    return ", ".join(f"{counts[s]} {phrases[s]}" for s in outcome.STATUS_LABELS if s in counts)
 
 
 def refine_plan(intervals) -> str:
@@ -66,7 +76,8 @@ def column_headers(layout: bpy.types.UILayout) -> None:
     split.label(text=COLUMNS[1][0])
     sub = split.row(align=True)
     sub.alignment = "RIGHT"
-    sub.label(text="Peak  Review")
+    sub.label(text="Peak")
+    sub.label(text="", icon="BLANK1")
 
 
 def active_action(context: bpy.types.Context) -> bpy.types.Action | None:
@@ -92,7 +103,9 @@ def wrapped_label(layout: bpy.types.UILayout, context: bpy.types.Context, text: 
     """A label broken into lines that fit the sidebar's width."""
     width = context.region.width if context.region is not None else 300
     scale = context.preferences.system.ui_scale or 1.0  # 0 when Blender runs without a display
-    chars = max(20, int(width / (7.0 * scale)))
+    # The region includes the tab strip; the text starts after the margins, a box's border and an
+    # icon: about 70 px at 1x, and the interface font is about 6 px a character.
+    chars = max(20, int((width - 70 * scale) / (6.0 * scale)))
     col = layout.column(align=True)
     for i, line in enumerate(textwrap.wrap(text, chars) or [""]):
         col.label(text=line, icon=icon if i == 0 else "BLANK1" if icon != "NONE" else "NONE")
@@ -137,13 +150,12 @@ class TWIST_UL_intervals(bpy.types.UIList):
         sub = split.row(align=True)
         sub.alignment = "RIGHT"
         sub.label(text=f"{item.peak:+.0f}°")
-        flagged_only = item.status.lower() in outcome.FLAGGED_ONLY
-        for state, state_icon in (("ACCEPTED", "CHECKMARK"), ("IGNORED", "CANCEL")):
-            button = sub.row(align=True)
-            button.enabled = not (flagged_only and state == "ACCEPTED")
-            op = button.operator("anim.twist_interval_review", text="", icon=state_icon, depress=item.state == state)
-            op.index = index
-            op.state = "PENDING" if item.state == state else state
+        # One toggle per row keeps the frames and the peak readable at the sidebar's default width;
+        # Accept is in the box below the list, for the active row.
+        ignored = item.state == "IGNORED"
+        op = sub.operator("anim.twist_interval_review", text="", icon="CANCEL", depress=ignored)
+        op.index = index
+        op.state = "PENDING" if ignored else "IGNORED"
 
     def draw_filter(self, context, layout):
         row = layout.row(align=True)
@@ -183,7 +195,7 @@ def draw_compare(layout: bpy.types.UILayout, playing_original: bool) -> None:
     row.operator("anim.twist_restore_original", text="Restore", icon="LOOP_BACK")
 
 
-def interval_details(layout: bpy.types.UILayout, context: bpy.types.Context, item) -> None:
+def interval_details(layout: bpy.types.UILayout, context: bpy.types.Context, item, index: int) -> None:
     """The active interval in full: chain, frames, peak, confidence, what it is and why."""
     col = layout.box().column(align=True)
     status = item.status.lower()
@@ -204,6 +216,14 @@ def interval_details(layout: bpy.types.UILayout, context: bpy.types.Context, ite
         sub.prop(item, "ease", text="Ease")
     if item.reason:
         wrapped_label(col, context, item.reason[0].upper() + item.reason[1:])
+    row = col.row(align=True)
+    flagged_only = status in outcome.FLAGGED_ONLY
+    for state, text, icon in (("ACCEPTED", "Accept", "CHECKMARK"), ("IGNORED", "Ignore", "CANCEL")):
+        button = row.row(align=True)
+        button.enabled = not (flagged_only and state == "ACCEPTED")
+        op = button.operator("anim.twist_interval_review", text=text, icon=icon, depress=item.state == state)
+        op.index = index
+        op.state = "PENDING" if item.state == state else state
 
 
 class _TwistPanel:
@@ -342,18 +362,14 @@ class TwistResultsPanel(_TwistPanel):
         wrapped_label(layout, context, res.summary, icon="CHECKMARK" if not res.detect_only else "VIEWZOOM")
         for warning in [w for w in res.warnings.splitlines() if w != res.advice][:MAX_WARNINGS]:
             wrapped_label(layout, context, warning, icon="ERROR")
-        states = [iv.state for iv in res.intervals]
-        layout.label(
-            text=f"{states.count('PENDING')} pending, {states.count('ACCEPTED')} accepted, "
-            f"{states.count('IGNORED')} ignored"
-        )
+        layout.label(text=status_counts(res.intervals))
         column_headers(layout)
         layout.template_list("TWIST_UL_intervals", "", res, "intervals", res, "active_index", rows=6)
         row = layout.row(align=True)
         for name in ("show_plot", "show_shading", "jump_sets_preview"):
             row.prop(context.scene.twist_refiner, name, toggle=True)
         if 0 <= res.active_index < len(res.intervals):
-            interval_details(layout, context, res.intervals[res.active_index])
+            interval_details(layout, context, res.intervals[res.active_index], res.active_index)
         row = layout.row(align=True)
         for state, text, icon in (
             ("ACCEPTED", "Accept All", "CHECKMARK"),

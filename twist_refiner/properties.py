@@ -247,6 +247,7 @@ class TwistInterval(bpy.types.PropertyGroup):
         min=0.0,
         max=1.0,
         subtype="FACTOR",
+        update=redraw_editors,
     )
     ease: IntProperty(
         name="Ease (frames)",
@@ -254,6 +255,7 @@ class TwistInterval(bpy.types.PropertyGroup):
         default=DEFAULT_EASE,
         min=0,
         soft_max=30,
+        update=redraw_editors,
     )
     status: EnumProperty(
         name="Status",

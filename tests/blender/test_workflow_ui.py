@@ -207,6 +207,9 @@ def test_an_ignored_row_is_left_and_said_so(twisted_clip) -> None:
     row = next(iv for iv in res.intervals if iv.bone == leg.parent)
     assert (row.status, row.applied, row.state) == ("IGNORED", False, "IGNORED")
     assert "1 ignored" in res.summary
+    from twist_refiner import panels
+
+    assert panels.status_counts(res.intervals) == "1 corrected, 1 ignored"
     assert error_degrees(obj, clean, leg.parent, *INJECTED_FOR_REVIEW[leg][:2]) > 40.0
 
 
@@ -441,3 +444,21 @@ def test_export_writes_the_batch_reports_schema_as_json_and_csv(twisted_clip, tm
     assert [(r["bone"], int(r["first_frame"]), r["status"]) for r in rows] == [
         (iv["bone"], iv["first_frame"], iv["status"]) for iv in ours["intervals"]
     ]
+
+
+def test_go_to_interval_sets_the_preview_range_only_when_asked(twisted_clip) -> None:
+    from twist_refiner import review
+
+    obj, _clean = twisted_clip
+    scene = bpy.context.scene
+    assert _run(obj, bpy.ops.anim.detect_twist) == {"FINISHED"}
+    res = obj.animation_data.action.twist_refiner_results
+    scene.use_preview_range = False
+    assert _run(obj, bpy.ops.anim.twist_interval_select, index=1) == {"FINISHED"}
+    assert not scene.use_preview_range and scene.frame_current == res.intervals[1].frame_start
+    scene.twist_refiner.jump_sets_preview = True
+    assert _run(obj, bpy.ops.anim.twist_interval_select, index=1) == {"FINISHED"}
+    iv = res.intervals[1]
+    margin = review.PREVIEW_MARGIN
+    assert scene.use_preview_range
+    assert (scene.frame_preview_start, scene.frame_preview_end) == (iv.frame_start - margin, iv.frame_end + margin)
