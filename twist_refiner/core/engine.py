@@ -72,9 +72,17 @@ def carried(geometry: ChainGeometry, middle: Sequence[np.ndarray]) -> np.ndarray
         raise ValueError(f"the chain has {len(geometry.middle_rest)} middle bone(s) in its geometry, got {len(middle)}")
     total = None
     for rest, q in zip(geometry.middle_rest, middle, strict=True):
-        term = Q.multiply(Q.multiply(rest, q), Q.conjugate(rest))
+        term = _conjugated(q, rest)
         total = term if total is None else Q.multiply(total, term)
-    return Q.multiply(Q.multiply(Q.conjugate(geometry.child_rest), total), geometry.child_rest)
+    return _conjugated(total, Q.conjugate(geometry.child_rest))
+
+
+def _conjugated(q: np.ndarray, rest: np.ndarray) -> np.ndarray:
+    """rest ⊗ q ⊗ rest*; q itself when rest is the identity (BVH joints share the world's axes at rest)."""
+    rest = np.asarray(rest, dtype=float)
+    if rest[0] == 1.0 and not rest[1:].any():
+        return np.asarray(q, dtype=float)
+    return Q.multiply(Q.multiply(rest, q), Q.conjugate(rest))
 
 
 @dataclass(frozen=True)
@@ -796,10 +804,10 @@ class ChainTrack:
     child: np.ndarray
     geometry: ChainGeometry
     carry: np.ndarray | None = None
+    composite: np.ndarray = field(init=False)
 
-    @property
-    def composite(self) -> np.ndarray:
-        return self.child if self.carry is None else Q.multiply(self.carry, self.child)
+    def __post_init__(self) -> None:
+        self.composite = self.child if self.carry is None else Q.multiply(self.carry, self.child)
 
 
 def _paper_intervals(track: ChainTrack, tau: float) -> tuple[np.ndarray, list[Interval]]:
