@@ -283,6 +283,9 @@ def _detect(
         raise RefineError(str(exc)) from None
     if progress is not None:
         progress(len(used), len(used))
+    for chain, result in chain_results.items():
+        if result.skipped:  # a chain across a hinge whose middle bone twists in this action
+            warn(_skip(chain, result.skipped))
     spans, partial = _partial_corrections(chain_results, timeline, target.action, detect_only)
     if spans and not detect_only:
         offsets = {c: r.offset for c, r in chain_results.items()}

@@ -462,3 +462,19 @@ def test_an_error_across_the_elbow_is_removed_through_the_operator(clip, rotate_
     res = obj.animation_data.action.twist_refiner_results.intervals
     corrected = [(iv.bone, iv.child, iv.frame_start, iv.frame_end) for iv in res if iv.status == "CORRECTED"]
     assert corrected == [("LeftArm", "LeftHand", 40, 52)]
+
+
+def test_a_hinge_chain_whose_middle_bone_twists_is_left_alone_and_said_so(clip) -> None:
+    from twist_refiner import refine
+
+    obj = clip("QUATERNION")
+    rig_chains.fill(obj.data, [HINGE_ARM])
+    frames, forearm = bone_quats(obj, "LeftForeArm")
+    axis = rig.chain_geometry(obj.data, HINGE_ARM)
+    (rest,) = axis.middle_rest
+    along = Q.rotate(Q.conjugate(rest), axis.axis)  # the chain axis in the forearm's frame
+    write_quats(obj, "LeftForeArm", Q.multiply(forearm, Q.from_axis_angle(along, np.radians(25.0))), frames >= 0)
+    before = snapshot(obj)
+    summary = refine.refine_object(obj, scene=bpy.context.scene, settings=engine.RefineSettings())
+    assert any("LeftForeArm" in w and "not a hinge" in w for w in summary.warnings), summary.warnings
+    assert_same(before, snapshot(obj))
