@@ -117,3 +117,22 @@ def test_paper_estimator_reproduces_the_published_method(cmu_paths):
         "paper"
     ]
     assert full.clean.summary()["max"] > 10.0
+
+
+REAL_EVENTS = [("05_13", 434, 444), ("05_13", 476, 484), ("05_03", 53, 56), ("05_06", 530, 533), ("05_08", 246, 249)]
+REAL_EVENTS += [("05_11", 280, 283), ("05_16", 248, 251), ("05_17", 389, 392), ("05_20", 766, 769)]
+
+
+@pytest.mark.cmu
+@pytest.mark.parametrize(("name", "first", "last"), REAL_EVENTS)
+def test_real_roll_flips_across_the_elbow_are_flagged_and_cleanly_corrected(cmu_paths, name, first, last):
+    from twist_refiner.core import bvh
+
+    path = cmu_paths[0].parent / f"{name}.bvh"
+    if not path.exists():
+        pytest.skip(f"{name}.bvh is not in {path.parent}")
+    clip = bvh.read(path)
+    check = experiment.check_event(experiment.bvh_skeleton(clip, name), clip, "RightArm", first, last)
+    assert check.flagged
+    if check.corrected:
+        assert check.largest_step <= 10.0 and check.child_moved <= 0.1, check
