@@ -655,13 +655,16 @@ def _ramps(jumps: Jumps) -> Ramps:
 
     A ramp changes pace smoothly; two neighbouring steps whose sizes differ by more than
     RAMP_RATIO are two events (one interval's return next to the next one's onset, or an
-    error's onset beside a natural jump).
+    error's onset beside a natural jump), and so are two that together turn more than
+    half a turn, which no single offset does.
     """
     if not jumps.steps.size:
         return Ramps(jumps, [])
     size = np.abs(jumps.sizes)
     uneven = np.maximum(size[1:], size[:-1]) > RAMP_RATIO * np.minimum(size[1:], size[:-1])
-    cut = (np.diff(jumps.steps) != 1) | (np.signbit(jumps.sizes[1:]) != np.signbit(jumps.sizes[:-1])) | uneven
+    too_far = size[1:] + size[:-1] > np.pi  # no one offset turns more than half a turn
+    apart = np.diff(jumps.steps) != 1
+    cut = apart | (np.signbit(jumps.sizes[1:]) != np.signbit(jumps.sizes[:-1])) | uneven | too_far
     starts = np.flatnonzero(np.concatenate(([True], cut)))
     weight = np.abs(jumps.sizes)
     sizes = Q.wrap(np.add.reduceat(jumps.sizes, starts))
