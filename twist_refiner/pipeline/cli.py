@@ -19,15 +19,15 @@ ROOT = Path(__file__).resolve().parents[2]
 """The folder that holds the twist_refiner package (site-packages, or the repository)."""
 
 
-def _worker_command() -> list[str]:
-    """This command in a new process of the same Python, with the same package."""
+def worker_command(items=None, options=None) -> list[str]:
+    """This command in a new process of the same Python, with the same package (for any items)."""
     code = (
         f"import sys; sys.path.insert(0, {str(ROOT)!r}); from twist_refiner.pipeline import cli; sys.exit(cli.main())"
     )
     return [sys.executable, "-c", code]
 
 
-BACKEND = drive.Backend(bvh_direct.process, _worker_command, None, "worker processes")
+BACKEND = drive.Backend(bvh_direct.process, worker_command, None, "worker processes")
 
 
 def main(argv: list[str] | None = None) -> int:

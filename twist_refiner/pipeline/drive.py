@@ -28,7 +28,7 @@ class Backend:
     """How this program processes a file and starts a worker process."""
 
     process: Callable[[files.Item, Options], report.FileRecord]
-    worker_command: Callable[[], list[str]]  # the command a worker runs (the worker flag and job follow)
+    worker_command: Callable[[list[files.Item], Options], list[str]]  # for these items; the flag and job follow
     blender: str | None  # the Blender version, for the report (None without Blender)
     worker_noun: str = "Blender processes"  # what --jobs starts, for --help
     finish: Callable[[], None] | None = None  # called as the run ends, on every path
@@ -119,7 +119,9 @@ def _process_all(request: arguments.Request, items: list[files.Item], backend: B
 
             cluster.run_on_cluster(client, items, request.options, emit)
         elif jobs > 1 or request.timeout is not None:  # a time limit is kept from outside the worker
-            pool.run_parallel(items, request.options, jobs, backend.worker_command(), emit, request.timeout)
+            pool.run_parallel(
+                items, request.options, jobs, backend.worker_command(items, request.options), emit, request.timeout
+            )
         else:
             for i, item in enumerate(items):
                 emit(i, backend.process(item, request.options))

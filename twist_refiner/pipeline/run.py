@@ -19,13 +19,19 @@ from typing import NoReturn
 import bpy
 
 from .. import CLI_ID
-from . import arguments, drive, formats, job
+from . import arguments, cli, drive, formats, job
+from .arguments import Options
+from .files import Item
 
 SCRIPT = Path(__file__).resolve().parent.parent / "batch.py"
 
 
-def _worker_command() -> list[str]:
-    """How to start the batch script in a new process of the same Blender."""
+def _worker_command(items: list[Item], options: Options) -> list[str]:
+    """How to start a worker: the batch script in a new process of the same Blender, or, when
+    every file takes the BVH path, the command without Blender in Blender's own Python (the same
+    job on those files; it starts in a tenth of the time)."""
+    if not options.bvh_through_blender and all(it.format == "bvh" for it in items):
+        return cli.worker_command()
     if bpy.app.binary_path:
         # Inside a Blender binary: factory start-up so an installed copy of the add-on
         # does not register beside the one the script loads from its own folder.
