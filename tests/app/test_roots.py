@@ -12,14 +12,16 @@ from pathlib import Path
 
 import pytest
 
-from tests.realblender.binaries import CACHE, LAUNCHER, REPO_ROOT, Blender, blenders, require
+from tests.realblender.binaries import CACHE, LAUNCHER, REPO_ROOT, ROOT_BLENDERS, Blender, require
 
 ROOTS_SCRIPT = REPO_ROOT / "tools" / "blender_roots.sh"
 
 
-@pytest.fixture(scope="module", params=[b for b in blenders() if b.suite], ids=lambda b: b.suite)
+@pytest.fixture(scope="module", params=sorted(ROOT_BLENDERS))
 def root_blender(request) -> Blender:
-    return require(request.param)
+    if os.environ.get("BLENDER"):
+        pytest.skip("tests of the Debian roots; BLENDER is set, so no root is used")
+    return require(Blender(request.param, (str(LAUNCHER), request.param), request.param))
 
 
 def mounts_under(folder: Path) -> list[str]:
