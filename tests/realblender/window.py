@@ -24,6 +24,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import select
 import shlex
 import subprocess
 import time
@@ -88,7 +89,7 @@ class WindowSession:
     def _start_shell(self) -> None:
         self._shell = subprocess.Popen(
             [*self.blender.tool("/bin/sh")], stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True, env={**os.environ, "DISPLAY": self.display},
+            bufsize=0, env={**os.environ, "DISPLAY": self.display},
         )  # fmt: skip
 
     def _start_xvfb(self) -> None:
@@ -215,20 +216,20 @@ class WindowSession:
         """Run a shell command where the X tools are (the root's shell, kept open: starting a
         program in the root each time would cost a mount namespace per event); return its output."""
         marker = f"--done-{next(self._numbers)}--"
-        self._shell.stdin.write(f'( {command} ) 2>&1; echo "{marker} $?"\n')
+        self._shell.stdin.write(f"( {command} ) 2>&1; echo '{marker}' $?\n".encode())
         self._shell.stdin.flush()
-        lines, deadline = [], time.monotonic() + timeout
-        while True:
-            line = self._shell.stdout.readline()
-            if not line or time.monotonic() > deadline:
-                raise WindowError(f"the shell ended or hung on: {command}\n{''.join(lines)}")
-            if line.startswith(marker):
-                status = int(line.split()[-1])
-                break
-            lines.append(line)
-        if status != 0:
-            raise WindowError(f"{command} exited with {status}: {''.join(lines)}")
-        return "".join(lines)
+        out, deadline = b"", time.monotonic() + timeout
+        fd = self._shell.stdout.fileno()
+        while marker.encode() not in out or not out.endswith(b"\n"):
+            ready, _, _ = select.select([fd], [], [], max(0.0, deadline - time.monotonic()))
+            chunk = os.read(fd, 1 << 16) if ready else b""
+            if not chunk:
+                raise WindowError(f"the shell {'ended' if ready else 'hung'} on: {command}\n{out.decode()}")
+            out += chunk
+        text, _, status = out.decode(errors="replace").partition(marker)
+        if int(status) != 0:
+            raise WindowError(f"{command} exited with {status.strip()}: {text}")
+        return text
 
     def move(self, at: Point) -> None:
         self.xdotool("mousemove", "--sync", at.x, at.y)
