@@ -36,11 +36,13 @@ def blender_path(import_bvh, path, mode: str, settings: engine.RefineSettings):
     names = list(dict.fromkeys(n for c in chains for n in (c.parent, c.child)))
     before = {n: action_data.read_bone(channels, obj.pose.bones[n], None).quaternions() for n in names}
     summary = refine.refine_object(obj, scene=bpy.context.scene, settings=settings, chains=chains, frame_range="ACTION")
+    rests = {n: B.rest_rotations(np.array(obj.data.bones[n].matrix_local, dtype=float)[:3, :3]) for n in names}
     for name in summary.bones_changed:
         after = action_data.read_bone(channels, obj.pose.bones[name], None).quaternions()
-        rest = B.rest_rotations(np.array(obj.data.bones[name].matrix_local, dtype=float)[:3, :3])
-        B.apply_pose_change(clip, clip.index(name), rest, before[name], after)
-    return chains, summary, clip, before
+        B.apply_pose_change(clip, clip.index(name), rests[name], before[name], after)
+    # What the import kept of each file rotation (in the file's frames, whatever the rest frame).
+    keyed = {n: B.local_from_pose(rests[n], before[n]) for n in names}
+    return chains, summary, clip, keyed
 
 
 SECONDS = r", \d+\.\d\d s"
@@ -89,10 +91,8 @@ def compare(import_bvh, path, mode: str, settings: engine.RefineSettings, agreem
     for iv in ours:
         assert iv.peak == pytest.approx(peaks[(iv.bone, iv.frame_start)], abs=1e-2)
     assert re.sub(SECONDS, "", got.message) == re.sub(SECONDS, "", summary.message)
-    rig = bvh_import.import_rig(clip)
     rounding = {
-        n: float(np.degrees(Q.angle_between(q, bvh_import.pose_rotations(clip, rig, rig.index(n)))).max())
-        for n, q in keyed.items()
+        n: float(np.degrees(Q.angle_between(q, clip.local_rotations(clip.index(n)))).max()) for n, q in keyed.items()
     }
     agreement.add(got.clip, expected, got.bones_changed, rounding)
 
