@@ -202,11 +202,14 @@ def scroll(s: WindowSession, space: str, clicks: int, down: bool = True) -> None
     s.settle(0.3)
 
 
-def find_in_menu(s: WindowSession, at, command: str, rows: int = 70, step: int = 10):
-    """Hover down an open menu from `at` and return where the item running `command` is."""
+def find_in_menu(s: WindowSession, at, command: str, down: bool, step: int = 10):
+    """Hover from `at` down (or up, for a menu that opened above the mouse) to the screen's edge
+    beside the menu's items and return where the item running `command` is. (Going far outside
+    an open menu the other way would close it.)"""
     seen = []
-    for k in range(rows):
-        point = type(at)(at.x + 40, at.y - 20 + k * step)
+    ys = range(at.y - 30, s.size[1] - 5, step) if down else range(at.y + 30, 5, -step)
+    for y in ys:
+        point = type(at)(at.x + 40, y)
         found = s.button_at(point)
         if command in found:
             return point
@@ -271,15 +274,20 @@ def test_the_done_when_scenario(session: WindowSession) -> None:
     s.crop(shot, s.region("GRAPH_EDITOR", "UI"), s.artifacts / "panel_advice.png")
     s.call("import bpy\nbpy.context.scene.render.fps = 120")
 
-    # 3. The entries in Graph Editor > Channel, beside Discontinuity (Euler) Filter.
-    menu_at = s.region_point(s.region("GRAPH_EDITOR", "WINDOW"), 0.3, 0.1)
-    s.move(menu_at)
-    s.settle(0.3)  # Blender has seen the mouse there: the menu opens under it
-    s.call("import bpy\nwith override('GRAPH_EDITOR'):\n    bpy.ops.wm.call_menu(name='GRAPH_MT_channel')")
-    s.settle(0.5)
-    s.screenshot("graph_channel_menu")
-    find_in_menu(s, menu_at, "anim.refine_twist")
-    s.key("Escape", settle=0.3)
+    # 3. The entries in Graph Editor > Channel and Dope Sheet > Key, after Discontinuity (Euler) Filter.
+    # The Graph Editor's menu opens below the mouse; the short Dope Sheet's opens above it.
+    for space, menu, fy, down in (
+        ("GRAPH_EDITOR", "GRAPH_MT_channel", 0.1, True),
+        ("DOPESHEET_EDITOR", "DOPESHEET_MT_key", 0.5, False),
+    ):
+        at = s.region_point(s.region(space, "WINDOW"), 0.3, fy)
+        s.move(at)
+        s.settle(0.3)  # Blender has seen the mouse there: the menu opens by it
+        s.call(f"import bpy\nwith override({space!r}):\n    bpy.ops.wm.call_menu(name={menu!r})")
+        s.settle(0.5)
+        s.screenshot(menu.lower())
+        find_in_menu(s, at, "anim.detect_twist", down)
+        s.key("Escape", settle=0.3)
 
     # 4. Detect from the panel at 120 fps: every error is correctable now.
     s.click(s.find_button("GRAPH_EDITOR", "anim.detect_twist(", fx=0.25), settle=1.5)
