@@ -299,7 +299,8 @@ def _detect(
         target.limits is not None,
         settings.min_confidence,
     )
-    intervals = _frame_intervals(chain_results, timeline, keep, detect_only, bounds, partial)
+    kept = _kept_samples(keep, chain_results, len(timeline))
+    intervals = refine_bvh.frame_intervals(chain_results, detect_only, bounds, timeline, kept, partial)
     too_long = rate_advice.too_long_count(chain_results, bounds)
     advice = ""
     if too_long:
@@ -469,47 +470,17 @@ def _original_rotations(obj, action, channels, bones: list[str], keys, limits, t
     return out
 
 
-def _frame_intervals(chain_results, timeline: np.ndarray, keep, detect_only: bool, bounds: outcome.Limits, partial):
-    """Chain -> the engine's intervals in scene frames, each with its outcome (`partial` first)."""
-
-    def frame(i: int) -> int:
-        return round(float(timeline[i]))
-
-    out = {}
-    for chain, result in chain_results.items():
-        kept = None
-        if keep is not None:
-            kept = np.zeros(len(timeline), bool)
-            for first, last in keep[chain]:
-                kept[first : last + 1] = True
-        rows = []
-        for k, iv in enumerate(result.intervals):
-            ignored = kept is not None and not kept[iv.first : iv.last + 1].all()
-            what = partial.get((chain, k)) or outcome.classify(
-                iv.first,
-                iv.last,
-                iv.corrected,
-                ignored=ignored,
-                detect_only=detect_only,
-                limits=bounds,
-                confidence=iv.confidence,
-            )
-            corrected = iv.corrected and not ignored
-            rows.append(
-                results.FrameInterval(
-                    chain.parent,
-                    chain.child,
-                    frame(iv.first),
-                    frame(iv.last),
-                    iv.peak,
-                    iv.confidence,
-                    corrected,
-                    what.status,
-                    what.reason,
-                )
-            )
-        out[chain] = rows
-    return out
+def _kept_samples(keep, chains, samples: int) -> dict[Chain, np.ndarray] | None:
+    """Per chain, the samples inside the ranges to keep (None: the user ignored nothing)."""
+    if keep is None:
+        return None
+    masks = {}
+    for chain in chains:
+        mask = np.zeros(samples, bool)
+        for first, last in keep[chain]:
+            mask[first : last + 1] = True
+        masks[chain] = mask
+    return masks
 
 
 def _skip(chain: Chain, reason: str) -> str:

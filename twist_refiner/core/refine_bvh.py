@@ -14,6 +14,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from . import bvh as B
 from . import engine, outcome, rate_advice, rest
 from . import quaternion as Q
@@ -174,31 +176,44 @@ def _usable(clip: B.BVH, rig: ImportedRig, chains: list[Chain], name: str, warni
     return kept, {c: geometries[c] for c in kept}
 
 
-def _frame_intervals(results, detect_only: bool, bounds: outcome.Limits) -> dict[Chain, list[FrameInterval]]:
-    """Chain -> the engine's intervals in frame numbers, each with its outcome."""
+def frame_intervals(
+    results: dict[Chain, engine.ChainResult],
+    detect_only: bool,
+    bounds: outcome.Limits,
+    frames: np.ndarray,
+    kept: dict[Chain, np.ndarray] | None = None,
+    partial: dict | None = None,
+) -> dict[Chain, list[FrameInterval]]:
+    """Chain -> the engine's intervals in frame numbers, each with its outcome; both paths use it.
+
+    frames[i] is sample i's frame; kept[chain] marks the samples the user did not ignore (None:
+    nothing ignored); partial maps (chain, index) to an outcome already decided (a blend).
+    """
+    partial = partial or {}
     out = {}
     for chain, result in results.items():
+        mask = None if kept is None else kept[chain]
         rows = []
-        for iv in result.intervals:
-            what = outcome.classify(
+        for k, iv in enumerate(result.intervals):
+            ignored = mask is not None and not mask[iv.first : iv.last + 1].all()
+            what = partial.get((chain, k)) or outcome.classify(
                 iv.first,
                 iv.last,
                 iv.corrected,
-                ignored=False,
+                ignored=ignored,
                 detect_only=detect_only,
                 limits=bounds,
                 confidence=iv.confidence,
             )
-            first, last = iv.first + FIRST_FRAME, iv.last + FIRST_FRAME
             rows.append(
                 FrameInterval(
                     chain.parent,
                     chain.child,
-                    first,
-                    last,
+                    round(float(frames[iv.first])),
+                    round(float(frames[iv.last])),
                     iv.peak,
                     iv.confidence,
-                    iv.corrected,
+                    iv.corrected and not ignored,
                     what.status,
                     what.reason,
                 )
@@ -248,7 +263,7 @@ def refine_bvh(
         False,
         settings.min_confidence,
     )
-    intervals = _frame_intervals(results, detect_only, bounds)
+    intervals = frame_intervals(results, detect_only, bounds, np.arange(clip.frame_count) + FIRST_FRAME)
     too_long = rate_advice.too_long_count(results, bounds)
     if too_long:
         rates = rate_advice.correcting_rates(
