@@ -234,7 +234,10 @@ def test_a_chain_listed_twice_is_refused(tmp_path):
 def test_a_file_over_the_time_limit_is_stopped_and_reported(tmp_path):
     inputs = [twisted_file(tmp_path / f"{k}.bvh", seed=k) for k in range(2)]
     report = tmp_path / "r.json"
-    result = run_batch(*inputs, "--output", tmp_path / "out", "--timeout", "0.01", "--report", report)
+    # Through Blender: a worker that only starts Blender takes longer than the limit, so the test
+    # does not race a BVH-path worker that may finish both small files before the first check.
+    args = ("--output", tmp_path / "out", "--timeout", "0.01", "--report", report, "--bvh-through-blender")
+    result = run_batch(*inputs, *args)
     assert result.returncode == 1, output_of(result)
     data = report_of(report)
     assert [r["error"] for r in data["files"]] == ["stopped: it took longer than --timeout 0.01 s"] * 2
