@@ -95,8 +95,9 @@ def assert_refined(made: dict[str, tuple[B.BVH, list]], out_dir: Path) -> None:
             assert error.max() < 1.0, (name, joint, error.max())
 
 
-def long_clips(folder: Path, count: int = 6, seconds: float = 12.0) -> Path:
-    """Clips long enough that a run is still busy when it is interrupted."""
+def long_clips(folder: Path, count: int = 6, seconds: float = 120.0) -> Path:
+    """Clips long enough that a run is still busy when it is interrupted (the BVH path refines a
+    12 s clip in a few hundredths of a second)."""
     folder.mkdir(parents=True)
     for k in range(count):
         B.write(folder / f"c{k}.bvh", sample.walk(seconds=seconds, seed=k))

@@ -256,8 +256,9 @@ def test_interrupt_leaves_no_partial_output(tmp_path):
         sample_file(folder / f"c{k}.bvh", seconds=12.0, seed=k)
     out_dir, scratch = tmp_path / "out", tmp_path / "scratch"
     scratch.mkdir()  # the run's own temp folder (worker job files), to find its workers by
+    # Through Blender: the BVH path could finish every clip before the interrupt arrives.
     proc = subprocess.Popen(
-        [sys.executable, SCRIPT, "--", str(folder), "--output", str(out_dir), "--jobs", "2"],
+        [sys.executable, SCRIPT, "--", str(folder), "--output", str(out_dir), "--jobs", "2", "--bvh-through-blender"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "TMPDIR": str(scratch)},
     )  # fmt: skip
     try:

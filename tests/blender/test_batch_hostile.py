@@ -282,8 +282,9 @@ def test_workers_stop_when_the_parent_is_killed_and_the_next_run_leaves_no_temp_
     clips, out = tmp_path / "clips", tmp_path / "out"
     for k in range(6):
         twisted_file(clips / f"c{k}.bvh", seconds=12.0, seed=k)
+    # Through Blender: a BVH-path worker may be done with its share before it is counted.
     proc = subprocess.Popen(
-        [sys.executable, SCRIPT, "--", str(clips), "--output", str(out), "--jobs", "2"],
+        [sys.executable, SCRIPT, "--", str(clips), "--output", str(out), "--jobs", "2", "--bvh-through-blender"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
     )  # fmt: skip
     try:
@@ -314,8 +315,10 @@ def test_an_interrupted_run_writes_its_report(tmp_path):
     for k in range(4):
         twisted_file(clips / f"c{k}.bvh", seconds=12.0, seed=k)
     report = tmp_path / "r.json"
+    # Through Blender: the BVH path could finish every clip before the interrupt arrives.
     proc = subprocess.Popen(
-        [sys.executable, SCRIPT, "--", str(clips), "--output", str(tmp_path / "out"), "--report", str(report)],
+        [sys.executable, SCRIPT, "--", str(clips), "--output", str(tmp_path / "out"), "--report", str(report),
+         "--bvh-through-blender"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
