@@ -50,9 +50,10 @@ REAL_ENV := TWIST_REFINER_ROOTS=required
 
 setup: $(CORE_STAMP) $(STAMP42) $(STAMP45) $(STAMP50)
 
-# $(call venv,DIR,PACKAGES): create DIR (if missing) and install PACKAGES plus the test tools.
+# $(call venv,DIR,PACKAGES): create DIR (if missing) and install PACKAGES plus the test tools. pip runs
+# through the cache's own path, so the scripts it writes name an interpreter every clone has.
 venv = test -x $(1)/bin/python || $(PYTHON) -m venv $(1); \
-	$(1)/bin/python $(PIP_INSTALL) $(2) $(TEST_DEPS) && touch $(1)/$(STAMP)
+	"$$(cd $(1) && pwd -P)/bin/python" $(PIP_INSTALL) $(2) $(TEST_DEPS) && touch $(1)/$(STAMP)
 
 $(VENVS):
 	mkdir -p $(CACHE)/venvs && ln -sfn $(CACHE)/venvs $(VENVS)

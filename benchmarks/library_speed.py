@@ -41,6 +41,9 @@ from twist_refiner.core import sample  # noqa: E402
 
 CMU = REPO.parent / "shared" / "data" / "cmu"
 DASK_BIN = REPO / ".venvs" / "dask" / "bin"
+# Run as modules, not through the `dask` script: a venv's scripts name the interpreter by the path it
+# was installed through, which another clone sharing the cached venv may not have.
+SCHEDULER, WORKER = "distributed.cli.dask_scheduler", "distributed.cli.dask_worker"
 
 
 def prepare(files: list[Path], folder: Path) -> None:
@@ -84,11 +87,11 @@ def dask_cluster(work: Path, workers: int = 2):
     address = f"tcp://127.0.0.1:{free_port()}"
     logs = open(work / "dask.log", "wb")  # noqa: SIM115 (closed below)
     start = {"stdout": logs, "stderr": subprocess.STDOUT, "env": env, "start_new_session": True}
-    procs = [subprocess.Popen([str(DASK_BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port",
-                               address.rsplit(":", 1)[1], "--no-dashboard"], **start)]  # fmt: skip
+    dask = [str(DASK_BIN / "python"), "-m"]
+    port = address.rsplit(":", 1)[1]
+    procs = [subprocess.Popen([*dask, SCHEDULER, "--host", "127.0.0.1", "--port", port, "--no-dashboard"], **start)]
     procs += [
-        subprocess.Popen([str(DASK_BIN / "dask"), "worker", address, "--nthreads", "1", "--no-dashboard"], **start)
-        for _ in range(workers)
+        subprocess.Popen([*dask, WORKER, address, "--nthreads", "1", "--no-dashboard"], **start) for _ in range(workers)
     ]
     try:
         wait = (
@@ -176,7 +179,7 @@ def main() -> int:
         )
         shutil.rmtree(work / "repeated", ignore_errors=True)
 
-        if args.no_dask or not (DASK_BIN / "dask").exists():
+        if args.no_dask or not (DASK_BIN / "python").exists():
             print("Dask: skipped (no .venvs/dask; `make test-dask` makes it)" if not args.no_dask else "Dask: left out")
             return 0
         with dask_cluster(work) as (address, env):

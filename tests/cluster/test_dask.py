@@ -29,7 +29,6 @@ from twist_refiner.core import sample
 distributed = pytest.importorskip("distributed", reason="needs Dask's distributed (run in .venvs/dask)")
 
 REPO = Path(__file__).resolve().parents[2]
-BIN = Path(sys.executable).parent
 START_TIMEOUT = 60.0
 
 
@@ -51,16 +50,19 @@ class Cluster:
         self.procs: list[subprocess.Popen] = []
         self.logs = folder
         port = self.address.rsplit(":", 1)[1]
-        self.scheduler = self._start("scheduler", ["scheduler", "--host", "127.0.0.1", "--port", port])
+        self.scheduler = self._start("scheduler", ["dask_scheduler", "--host", "127.0.0.1", "--port", port])
         self.workers = [
-            self._start(f"worker{k}", ["worker", self.address, "--nthreads", "1", "--no-nanny"]) for k in range(workers)
+            self._start(f"worker{k}", ["dask_worker", self.address, "--nthreads", "1", "--no-nanny"])
+            for k in range(workers)
         ]
         self.wait_for_workers(workers)
 
     def _start(self, name: str, args: list[str]) -> subprocess.Popen:
+        """`dask scheduler` / `dask worker` run as modules: the venv's `dask` script names its
+        interpreter by the path it was installed through, which this clone may not have."""
         log = open(self.logs / f"{name}.log", "wb")  # noqa: SIM115 (closed with the process)
         proc = subprocess.Popen(
-            [str(BIN / "dask"), *args, "--no-dashboard"],
+            [sys.executable, "-m", f"distributed.cli.{args[0]}", *args[1:], "--no-dashboard"],
             stdout=log,
             stderr=subprocess.STDOUT,
             env=env(),
