@@ -261,16 +261,17 @@ def test_motion_is_found_as_a_line_of_its_own():
 
 def test_motion_numbers_from_bytes_are_floats_values_and_the_line_by_line_layout():
     """The fast scan gives exactly float() of every token, and the same lines, tokens and precision
-    as the line-by-line path."""
+    as the line-by-line path, on tables (lines of numbers as many each, blank lines between)."""
     rng = np.random.default_rng(4)
     fast_used = 0
     for _ in range(300):
         pieces = []
+        width = rng.integers(1, 7)
         for _line in range(rng.integers(1, 8)):
-            tokens = [
-                f"{v:.{rng.integers(0, 8)}f}" for v in rng.normal(size=rng.integers(0, 6)) * 10.0 ** rng.integers(-3, 5)
-            ]
-            tokens += ["+1.5", "-.25", "7.", "-0.000"][: rng.integers(0, 2)]
+            count = width if rng.integers(4) else 0
+            tokens = [f"{v:.{rng.integers(0, 8)}f}" for v in rng.normal(size=count) * 10.0 ** rng.integers(-3, 5)]
+            if count and rng.integers(2):
+                tokens[-1] = ["+1.5", "-.25", "7.", "-0.000"][rng.integers(4)]
             pad = ["", " ", "\t", "  "]
             pieces.append(
                 pad[rng.integers(4)]
@@ -286,10 +287,16 @@ def test_motion_numbers_from_bytes_are_floats_values_and_the_line_by_line_layout
         fast_used += 1
         assert np.array_equal(fast.values, np.array(body.split(), dtype=float)), repr(body)
         assert np.array_equal(np.signbit(fast.values), np.signbit(slow.values)), repr(body)
-        assert np.array_equal(fast.line_starts, slow.line_starts), repr(body)
+        assert np.array_equal(fast.token_starts, slow.token_starts), repr(body)
         assert np.array_equal(fast.first_tokens, slow.first_tokens), repr(body)
         assert fast.decimals == slow.decimals, repr(body)
     assert fast_used > 250
+
+
+@pytest.mark.parametrize("body", ["1 2\n3\n", "1 2 3\n\n4 5\r\n", "1\n2 3 4\x0c5 6 7\n"])
+def test_lines_of_unequal_length_take_the_line_by_line_path_with_the_same_numbers(body):
+    assert motion_text._scan_bytes(body) is None
+    assert np.array_equal(motion_text.scan(body).values, np.array(body.split(), dtype=float))
 
 
 @pytest.mark.parametrize("token", ["1e5", "nan", "1-2", ".", "-", "1.2.3", "--1", "1+"])

@@ -354,8 +354,6 @@ def read(path) -> BVH:
 DEFAULT_DECIMALS = 6
 """Decimals for a clip that has no text of its own, or whose values are all integers."""
 
-_SPACE = re.compile(r"(\s+)")
-
 
 def write(path, bvh: BVH, columns: Iterable[int] | None = None, decimals: int | None = None) -> None:
     """Write `bvh` to `path` as `dumps` gives it (no newline translation)."""
@@ -402,19 +400,11 @@ def dumps(
 
 
 def _rewrite(text: str, start: int, layout: motion_text.MotionText, flat, values, decimals: int) -> str:
-    """`text` with the motion tokens numbered `flat` (from `start`) set to `values`; only their lines are split."""
-    line_of = np.searchsorted(layout.first_tokens, flat, side="right") - 1
+    """`text` with the motion tokens numbered `flat` (ascending, from `start`) set to `values`."""
     out, done = [], 0
-    for line_index in np.unique(line_of).tolist():
-        begin, end = (start + int(x) for x in layout.line_starts[line_index : line_index + 2])
-        pieces = _SPACE.split(text[begin:end])
-        positions = [k for k, piece in enumerate(pieces) if piece and not piece.isspace()]
-        here = line_of == line_index
-        first = int(layout.first_tokens[line_index])
-        for token, value in zip((flat[here] - first).tolist(), values[here].tolist(), strict=True):
-            pieces[positions[token]] = f"{value:.{decimals}f}"
-        out += [text[done:begin], "".join(pieces)]
-        done = end
+    for begin, value in zip((layout.token_starts[flat] + start).tolist(), values.tolist(), strict=True):
+        out += [text[done:begin], f"{value:.{decimals}f}"]
+        done = motion_text.TOKEN.match(text, begin).end()
     return "".join([*out, text[done:]])
 
 

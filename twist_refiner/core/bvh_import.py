@@ -43,6 +43,7 @@ class ImportedRig:
     heads: np.ndarray  # (J, 3) head_local
     tails: np.ndarray  # (J, 3) tail_local
     matrices: np.ndarray  # (J, 3, 3) rotation part of matrix_local
+    rest: np.ndarray  # (J, 4) rest rotations in BVH axes (bvh.rest_rotations of the matrices), made once
 
     def bone_records(self) -> list[BoneRecord]:
         """(name, parent name, head) per bone, as `chains.detect_chains` takes them."""
@@ -112,12 +113,14 @@ def import_rig(clip: B.BVH) -> ImportedRig:
     vectors = tails - heads
     rotations = bone_rotations(vectors / np.linalg.norm(vectors, axis=-1, keepdims=True))
     to_blender = B.BLENDER_FROM_BVH
+    matrices = to_blender @ rotations
     return ImportedRig(
         bone_names(clip),
         np.array([j.parent for j in clip.joints], dtype=int),
         heads @ to_blender.T,
         tails @ to_blender.T,
-        to_blender @ rotations,
+        matrices,
+        B.rest_rotations(matrices),
     )
 
 
@@ -127,5 +130,4 @@ def pose_rotations(clip: B.BVH, rig: ImportedRig, index: int) -> np.ndarray:
     The importer writes Euler keys in the file's channel order (NATIVE) or quaternion
     keys; both are this rotation. Raises BVHError unless the joint has three rotation channels.
     """
-    rest = B.rest_rotations(rig.matrices[index])
-    return B.pose_from_local(rest, clip.local_rotations(index))
+    return B.pose_from_local(rig.rest[index], clip.local_rotations(index))

@@ -277,7 +277,7 @@ def refine_bvh(
         out = B.BVH(clip.joints, clip.frame_time, clip.motion.copy(), clip.source)
         for bone in changed:
             i = rig.index(bone)
-            B.apply_pose_change(out, i, B.rest_rotations(rig.matrices[i]), rotations[bone], current[bone])
+            B.apply_pose_change(out, i, rig.rest[i], rotations[bone], current[bone])
             columns += out.rotation_columns(i)
     flat = [iv for ivs in intervals.values() for iv in ivs]
     message, _largest = summary_message(flat, len(used), changed, time.perf_counter() - t0, detect_only)
