@@ -213,6 +213,31 @@ def test_extension_validate_build_install(installed: Path):
     assert 'id = "twist_refiner"' in manifest.read_text()
 
 
+def _older_copy(staged: Path) -> None:
+    """Make the staged copy an older one: its results have no `refined` pointer yet."""
+    properties = staged / "properties.py"
+    text = properties.read_text()
+    start = text.index("    refined: PointerProperty(")
+    properties.write_text(text[:start] + text[text.index("    )\n", start) + len("    )\n") :])
+
+
+def test_script_runs_its_own_copy_beside_an_older_installed_one(blender: Blender, tmp_path: Path, cmu_dir: Path):
+    """An enabled extension that is another copy (older here) is set aside for the run, said on
+    stderr: the script's own copy refines, through Blender's importer, where the other's classes
+    would fail."""
+    home = extension.install(blender, tmp_path / "older", edit=_older_copy)
+    made = twisted_clips(cmu_dir, tmp_path / "in")
+    out_dir = tmp_path / "out"
+    args = fill(readme_command("--python"), sorted((tmp_path / "in").iterdir()), out_dir, "--bvh-through-blender")
+    done = blender.run(*args, home=home, cwd=REPO)
+    context = no_traceback(done)
+    assert done.returncode == EXIT_OK, context
+    assert "bl_ext.user_default.twist_refiner is set aside for this run" in done.stderr, context
+    assert_refined(made, out_dir)
+    left = home / "blender" / "extensions" / "user_default" / "twist_refiner" / "properties.py"
+    assert "refined: PointerProperty" not in left.read_text()  # the installed copy is left as it was
+
+
 def test_command_refines_clips_exit_0(blender: Blender, installed: Path, tmp_path: Path, cmu_dir: Path):
     made = twisted_clips(cmu_dir, tmp_path / "in")
     report = tmp_path / "report.json"

@@ -5,6 +5,7 @@ Blender's own `--command extension`, the zip installed and enabled with `install
 from __future__ import annotations
 
 import importlib.util
+from collections.abc import Callable
 from pathlib import Path
 
 from .binaries import REPO_ROOT, TRACEBACK, Blender
@@ -18,12 +19,15 @@ def _build_tool():
     return module
 
 
-def install(blender: Blender, work: Path) -> Path:
+def install(blender: Blender, work: Path, edit: Callable[[Path], object] | None = None) -> Path:
     """Validate and build the staged sources in `work`, validate the zip, install and enable it in
-    a fresh user folder; return that folder (the HOME to run Blender with)."""
+    a fresh user folder; return that folder (the HOME to run Blender with). `edit` may change the
+    staged folder first (to make another copy than this checkout's)."""
     tool = _build_tool()
     home, dist = work / "home", work / "dist"
     staged = tool.stage(work / "twist_refiner")
+    if edit is not None:
+        edit(staged)
     dist.mkdir(parents=True, exist_ok=True)  # Blender's build writes into an existing folder
     zip_path = dist / tool.zip_name()
     steps = [

@@ -57,12 +57,14 @@ def _script_argv() -> list[str]:
 def main_from_script() -> int:
     """Entry point for `blender -b --python batch.py -- ...` and `python batch.py -- ...`.
 
-    Registers the add-on if no copy of it is registered yet, and always unregisters what
-    it registered: 4.2 crashes and 4.5 hangs at exit with Python classes registered.
+    Sets aside any other enabled copy, registers this one unless it is registered already, and
+    always unregisters what it registered: 4.2 crashes and 4.5 hangs at exit with Python classes
+    registered.
     """
     from .. import register, unregister
 
     def main() -> int:
+        _set_aside_other_copies()
         registered_here = "twist_refiner" not in bpy.types.Scene.bl_rna.properties  # the scene settings
         if registered_here:
             register()
@@ -73,6 +75,25 @@ def main_from_script() -> int:
                 unregister()
 
     return drive.no_traceback(main, arguments.PROG)
+
+
+def _set_aside_other_copies() -> None:
+    """Disable, for this process only, an enabled copy of the add-on other than the one the
+    script loads (an installed extension, `bl_ext.<repository>.twist_refiner`): its classes
+    and settings would stand in for this copy's, which may be newer. The preferences are left
+    as they are; the process ends when the batch does."""
+    import addon_utils
+
+    ours = __package__.rsplit(".", 1)[0]
+    for name in list(bpy.context.preferences.addons.keys()):
+        if name != ours and name.rsplit(".", 1)[-1] == CLI_ID:
+            addon_utils.disable(name, default_set=False)
+            print(
+                f"{arguments.PROG}: the enabled add-on {name} is set aside for this run; the batch runs the copy "
+                f"in {SCRIPT.parent}",
+                file=sys.stderr,
+                flush=True,
+            )
 
 
 def exit_now(status: int) -> NoReturn:
