@@ -520,21 +520,23 @@ def _pair_jumps(steps, sizes, tolerance: float, max_len: int) -> list[Run]:
     A run of consecutive jumps forms an interval when its running sum (the offset) comes
     back to within max(tolerance, CLOSE_SHARE x the level before the last jump) of zero
     within `max_len` samples. Runs are chosen by dynamic programming to maximise the
-    twist explained: each jump counts with its size, weighted from 1 (exact return) down
-    to 0.5 (at the limit) by how well its run closes. A jump whose partner was missed
-    (say, hidden in a whole-pose glitch) stays unexplained instead of borrowing the next
-    interval's onset, and a small natural jump beside an error's onset is not drawn into
-    the error's interval, where it would spoil the return.
+    twist explained: a run counts with the sizes of its onset and its return, weighted
+    from 1 (exact return) down to 0.5 (at the limit) by how well it closes. Jumps between
+    them count for nothing: they are natural motion or a nested error (a later pass of
+    `_paired_groups` pairs those), and rewarding them would let a long run that sweeps up
+    natural jumps beat the tight pair of an error's own onset and return. A jump whose
+    partner was missed (say, hidden in a whole-pose glitch) stays unexplained instead of
+    borrowing the next interval's onset, and a small natural jump beside an error's onset
+    is not drawn into the error's interval, where it would spoil the return.
     """
     n = len(steps)
     best = [0.0] * (n + 1)
     choice: list[tuple[int, float] | None] = [None] * (n + 1)
     # Plain floats and running sums: this loop is the one place that walks jump by jump.
     step_list, size_list = steps.tolist(), sizes.tolist()
-    prefix, mass = [0.0], [0.0]
+    prefix = [0.0]
     for size in size_list:
         prefix.append(prefix[-1] + size)
-        mass.append(mass[-1] + abs(size))
     for i in range(1, n + 1):
         best[i], choice[i] = best[i - 1], None
         last = i - 1
@@ -548,7 +550,8 @@ def _pair_jumps(steps, sizes, tolerance: float, max_len: int) -> list[Run]:
             allowed = max(tolerance, CLOSE_SHARE * abs(before))
             if abs(closing) >= allowed or abs(before) < tolerance:
                 continue
-            score = best[a] + (mass[i] - mass[a]) * (1.0 - 0.5 * abs(closing) / allowed)
+            ends = abs(size_list[a]) + abs(level)
+            score = best[a] + ends * (1.0 - 0.5 * abs(closing) / allowed)
             if score > best[i]:
                 best[i], choice[i] = score, (a, closing)
     runs = []
