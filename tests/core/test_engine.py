@@ -352,3 +352,22 @@ def test_held_says_why_an_interval_is_not_corrected():
     assert {iv.first: iv.held for iv in result.intervals} == {60: "kept", 200: "unreturned"}
     with pytest.raises(ValueError, match="min_confidence"):
         engine.check_settings(engine.RefineSettings(min_confidence=1.5))
+
+
+def test_an_error_after_unreturned_twists_is_paired_with_its_own_return():
+    # Earlier counter-twists that never return (a real error whose return is gradual, or
+    # intended motion) add up to the next error's onset: that error's own onset and return,
+    # not a long interval sweeping up the earlier ones, must be corrected.
+    parent, child = limb_motion(4.0, 120.0, seed=5)
+    steps = np.zeros(len(parent))
+    for start, degrees in ((100, 30.0), (120, 35.0), (130, -25.0)):
+        steps[start:] += np.radians(degrees)
+    clip_p, clip_c = engine.add_twist(parent, child, GEOMETRY, steps)
+    error = np.zeros(len(parent))
+    error[160:180] = np.radians(-40.0)
+    bad_p, bad_c = engine.add_twist(clip_p, clip_c, GEOMETRY, error)
+    result = refine(bad_p, bad_c)
+    assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(160, 179)]
+    assert metrics.error_degrees(result.parent, clip_p).max() < 0.5
+    kept = Q.angle_between(child_global(result.parent, result.child), child_global(bad_p, bad_c))
+    assert np.degrees(kept).max() < 1e-6
