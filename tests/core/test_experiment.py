@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -136,3 +138,35 @@ def test_real_roll_flips_across_the_elbow_are_flagged_and_cleanly_corrected(cmu_
     assert check.flagged
     if check.corrected:
         assert check.largest_step <= 10.0 and check.child_moved <= 0.1, check
+
+
+@pytest.mark.cmu
+@pytest.mark.parametrize("every", [1, 4])
+def test_an_error_across_the_elbow_of_a_real_clip_is_removed_with_the_hand_kept(cmu_paths, every):
+    # 120 and 30 fps: the upper arm's roll offset by 40° for 12 frames (0.1 s at 120 fps,
+    # 0.4 s at 30), the forearm as it was, the hand turned back; away from the clip's own intervals.
+    skel = experiment.load(cmu_paths[:1], every=every)[0]
+    chain = next(c for c in skel.hinges if c.parent == "LeftArm")
+    _, clean = engine.refine_chains(skel.rotations, skel.order, skel.geometries, fps=skel.fps)
+    busy = np.zeros(skel.samples, dtype=bool)
+    for iv in clean[chain].intervals:
+        busy[max(iv.first - 30, 0) : iv.last + 31] = True
+    first = next(f for f in range(30, skel.samples - 60) if not busy[f - 30 : f + 42].any())
+    offset = np.zeros(skel.samples)
+    offset[first : first + 12] = np.radians(40.0)
+    bad = dict(skel.rotations)
+    bad[chain.parent], bad[chain.child] = engine.add_twist(
+        bad[chain.parent], bad[chain.child], skel.geometries[chain], offset, [bad[m] for m in chain.middle]
+    )
+    refined, results = engine.refine_chains(bad, skel.order, skel.geometries, fps=skel.fps)
+    assert (first, first + 11) in [(iv.first, iv.last) for iv in results[chain].intervals if iv.corrected]
+    truth = {b: np.where(busy[:, None], refined[b], skel.rotations[b]) for b in skel.rotations}
+    assert metrics.error_degrees(refined[chain.parent], truth[chain.parent]).max() < 0.5
+    assert all(refined[m] is bad[m] for m in chain.middle)
+
+    # BVH joints share the world's axes at rest: the hand's orientation below the upper arm's
+    # parent is the product of the chain's local rotations.
+    def hand(rotations):
+        return functools.reduce(Q.multiply, (rotations[b] for b in chain.bones))
+
+    assert metrics.error_degrees(hand(refined), hand(bad)).max() < 1e-6
