@@ -371,3 +371,22 @@ def test_an_error_after_unreturned_twists_is_paired_with_its_own_return():
     assert metrics.error_degrees(result.parent, clip_p).max() < 0.5
     kept = Q.angle_between(child_global(result.parent, result.child), child_global(bad_p, bad_c))
     assert np.degrees(kept).max() < 1e-6
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_two_frame_counter_rotation_at_30_fps_is_found_and_removed(seed):
+    # Full 3-DOF solver output at a low frame rate: natural child twist and jitter on both
+    # bones raise the chain's noise, and a 20° error lasts only two frames.
+    parent, child = limb_motion(6.0, 30.0, seed=seed, twist_speed=90.0, child_twist=25.0)
+    rng = np.random.default_rng(seed)
+    parent, child = (
+        Q.multiply(q, Q.from_axis_angle(rng.normal(size=(len(q), 3)), np.radians(np.full(len(q), 0.5))))
+        for q in (parent, child)
+    )
+    first = 60 + 7 * seed
+    bad_p, bad_c = inject(parent, child, [(first, first + 1, 20.0 if seed % 2 else -20.0)])
+    result = refine(bad_p, bad_c, fps=30.0)
+    assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(first, first + 1)]
+    assert metrics.error_degrees(result.parent, parent).max() < 4.0
+    kept = Q.angle_between(child_global(result.parent, result.child), child_global(bad_p, bad_c))
+    assert np.degrees(kept).max() < 1e-6
