@@ -21,6 +21,7 @@ override, set_area_type, area_of).
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import os
@@ -32,6 +33,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import pytest
+
+from . import extension
 from .binaries import TRACEBACK, Blender
 
 DRIVER = Path(__file__).with_name("window_driver.py")
@@ -340,3 +344,15 @@ class WindowSession:
             f" | pnmtopng > '{dest}'"
         )
         return dest
+
+
+@contextlib.contextmanager
+def installed_window(blender: Blender, work: Path, artifacts: Path, prefix: str, clip: Path) -> Iterator[WindowSession]:
+    """A windowed `blender` with this checkout's zip installed in a fresh user folder under `work`,
+    screenshots in artifacts/<prefix>_<version>; skips when the CMU clip the test reads is absent."""
+    if not clip.is_file():
+        pytest.skip(f"CMU clips not found: {clip.parent} (../shared/data/cmu beside the repository) is absent")
+    home = extension.install(blender, work)
+    label = (blender.expected_version or "own").replace(".", "_")
+    with WindowSession(blender, work, artifacts / f"{prefix}_{label}", home=home) as session:
+        yield session

@@ -18,9 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.realblender import extension
 from tests.realblender.binaries import Blender, blenders, require
-from tests.realblender.window import WindowSession
+from tests.realblender.window import WindowSession, installed_window
 from twist_refiner.core import bvh as B
 from twist_refiner.core import sample
 
@@ -93,16 +92,12 @@ def worst_angle(a: dict[str, np.ndarray], b: dict[str, np.ndarray], bones) -> fl
 def session(request, tmp_path_factory, artifacts: Path, cmu_dir: Path):
     """One windowed Blender per binary, the zip installed, the two clips imported."""
     blender: Blender = require(request.param)
-    if not (cmu_dir / f"{CLIP}.bvh").is_file():
-        pytest.skip(f"CMU clips not found: {cmu_dir} (../shared/data/cmu beside the repository) is absent")
     work = tmp_path_factory.mktemp("window")
-    home = extension.install(blender, work)
-    clean = B.read(cmu_dir / f"{CLIP}.bvh")
-    twisted, errors, columns = sample.with_twist_errors(clean, np.random.default_rng(4))
-    B.write(work / "clean.bvh", clean)
-    B.write(work / "twisted.bvh", twisted, columns)
-    label = (blender.expected_version or "own").replace(".", "_")
-    with WindowSession(blender, work, artifacts / f"blender_{label}", home=home) as s:
+    with installed_window(blender, work, artifacts, "blender", cmu_dir / f"{CLIP}.bvh") as s:
+        clean = B.read(cmu_dir / f"{CLIP}.bvh")
+        twisted, errors, columns = sample.with_twist_errors(clean, np.random.default_rng(4))
+        B.write(work / "clean.bvh", clean)
+        B.write(work / "twisted.bvh", twisted, columns)
         s.call(
             f"CLEAN, ARMATURE = {CLEAN!r}, {ARMATURE!r}\n"
             f"CLEAN_PATH, TWISTED_PATH = {str(work / 'clean.bvh')!r}, {str(work / 'twisted.bvh')!r}\n" + SETUP

@@ -21,9 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.realblender import extension
 from tests.realblender.binaries import Blender, blenders, require
-from tests.realblender.window import WindowSession
+from tests.realblender.window import WindowSession, installed_window
 from twist_refiner.core import bvh as B
 from twist_refiner.core import engine
 from twist_refiner.core.chains import Chain
@@ -222,15 +221,11 @@ def find_in_menu(s: WindowSession, at, command: str, down: bool, step: int = 10)
 def session(request, tmp_path_factory, artifacts: Path, cmu_dir: Path):
     """One windowed Blender per binary, the zip installed, the 120 fps clip imported at 24 fps."""
     blender: Blender = require(request.param)
-    if not (cmu_dir / f"{CLIP}.bvh").is_file():
-        pytest.skip(f"CMU clips not found: {cmu_dir} (../shared/data/cmu beside the repository) is absent")
     work = tmp_path_factory.mktemp("workflow")
-    home = extension.install(blender, work)
-    clip = B.read(cmu_dir / f"{CLIP}.bvh")
-    columns = [col for spec in (LONG, BLENDED, IGNORED) for col in _inject(clip, *spec)]
-    B.write(work / "capture_120fps.bvh", clip, columns)
-    label = (blender.expected_version or "own").replace(".", "_")
-    with WindowSession(blender, work, artifacts / f"workflow_{label}", home=home) as s:
+    with installed_window(blender, work, artifacts, "workflow", cmu_dir / f"{CLIP}.bvh") as s:
+        clip = B.read(cmu_dir / f"{CLIP}.bvh")
+        columns = [col for spec in (LONG, BLENDED, IGNORED) for col in _inject(clip, *spec)]
+        B.write(work / "capture_120fps.bvh", clip, columns)
         s.work = work
         s.clean = _clean_eulers(cmu_dir / f"{CLIP}.bvh", s)
         s.setup = s.call(f"PATH = {str(work / 'capture_120fps.bvh')!r}\n" + SETUP)
