@@ -148,7 +148,7 @@ def synthetic_tables(paths, seeds, threshold) -> None:
 
 def real_data(paths) -> None:
     """Every interval found in the clips as they are, with its evidence, and the known events."""
-    print("\nThe clips as they are (no injection), every chain, default settings\n")
+    print("\nThe clips as they are (no injection), the default chains (each limb in the form the clip supports)\n")
     header = ("clip", "chain", "frames", "offset °", "confidence", "corrected", "parent twist °", "child twist °")
     print("| " + " | ".join((*header, "sum °", "hinge °")) + " |")
     print("|---|---|---|---|---|---|---|---|---|---|")

@@ -1,14 +1,31 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Editing an armature's chain set: add, remove, reset to automatic detection.
 
-The first edit stores the automatic chains, so the user edits what the panel showed.
+The first edit stores the automatic chains, each limb in the form the action supports (across
+the hinge or direct, as a run would take it), so the user edits what a run would use.
 """
 
 from __future__ import annotations
 
 import bpy
 
-from . import checks, rig_chains
+from . import checks, refine, rig_chains
+from .core.chain_forms import FormChoice
+from .core.chains import ChainDetection
+
+
+def reset_chains(context: bpy.types.Context) -> tuple[ChainDetection, FormChoice]:
+    """Store the active armature's automatic chains in the forms its action supports."""
+    obj = context.active_object
+    found, choice = refine.automatic_chains(obj, context.scene)
+    rig_chains.fill(obj.data, choice.chains)
+    return found, choice
+
+
+def ensure_stored(context: bpy.types.Context) -> None:
+    """Before the first edit: store the automatic chains, so editing starts from what a run would use."""
+    if rig_chains.is_automatic(context.active_object.data):
+        reset_chains(context)
 
 
 class _EditsChains:
@@ -29,7 +46,7 @@ class ANIM_OT_twist_chain_add(_EditsChains, bpy.types.Operator):
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         armature = context.active_object.data
-        rig_chains.ensure_stored(armature)
+        ensure_stored(context)
         chain_set = armature.twist_refiner_chains
         item = chain_set.chains.add()
         bone = armature.bones.active
@@ -72,7 +89,7 @@ class ANIM_OT_twist_chains_edit(_EditsChains, bpy.types.Operator):
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         armature = context.active_object.data
-        rig_chains.ensure_stored(armature)
+        ensure_stored(context)
         self.report({"INFO"}, f"{len(armature.twist_refiner_chains.chains)} chains stored for editing")
         return {"FINISHED"}
 
@@ -84,8 +101,8 @@ class ANIM_OT_twist_chains_reset(_EditsChains, bpy.types.Operator):
     bl_label = "Reset Chains to Automatic"
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        found = rig_chains.reset_chains(context.active_object.data)
-        self.report({"INFO"} if found.chains else {"WARNING"}, found.message)
+        found, choice = reset_chains(context)
+        self.report({"INFO"} if found.chains else {"WARNING"}, " ".join([found.message, *choice.notes]))
         return {"FINISHED"}
 
 

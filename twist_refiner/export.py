@@ -17,7 +17,7 @@ import bpy
 from bpy.props import EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
-from . import checks, original, results, rig_chains
+from . import checks, original, refine, results
 from .pipeline import files, report
 
 FORMATS = (("JSON", "JSON", "The batch report's JSON document"), ("CSV", "CSV", "One row per interval"))
@@ -36,7 +36,7 @@ def file_record(obj: bpy.types.Object, action: bpy.types.Action) -> report.FileR
     res = action.twist_refiner_results
     intervals = [report.IntervalRecord.from_interval(_interval(item)) for item in res.intervals]
     changed = sorted({n for iv in intervals if iv.corrected for n in (iv.bone, iv.child)})
-    chains = list(rig_chains.chains_for_object(obj))
+    chains = refine.run_chains(obj, bpy.context.scene)
     entry = report.ArmatureRecord(
         obj.name, action.name, [float(v) for v in action.frame_range], chains, None, intervals, changed, res.summary
     )

@@ -9,6 +9,8 @@ Draw callbacks only read: the plot's series are computed once per selection and 
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import blf
 import bpy
 import gpu
@@ -16,8 +18,9 @@ import numpy as np
 from bpy.app.handlers import persistent
 from gpu_extras.batch import batch_for_shader
 
-from . import action_data, anim_io, checks, original, refine, rig
+from . import action_data, anim_io, checks, original, refine, rig, rig_chains
 from .core import engine, outcome, twist_plot
+from .core import quaternion as Q
 from .core.blend import Span, weights
 
 STATUS_COLORS = {
@@ -99,41 +102,75 @@ def _row(action):
     return res.intervals[res.active_index]
 
 
-def _series(obj, channels, chain, geometry) -> twist_plot.Series | None:
-    parent = action_data.read_bone(channels, obj.pose.bones[chain.parent], None)
-    child = action_data.read_bone(channels, obj.pose.bones[chain.child], None)
-    if parent is None or child is None or not np.array_equal(parent.frames, child.frames):
+class _ChainKeys(NamedTuple):
+    """A chain's keyed rotations on the parent's frames; middle: the carried bones' (rest where unkeyed)."""
+
+    frames: np.ndarray
+    parent: np.ndarray
+    child: np.ndarray
+    middle: list[np.ndarray]
+
+
+def _chain_keys(obj, channels, chain) -> _ChainKeys | None:
+    """The chain bones' keys, or None where parent, child and keyed middle bones are not keyed on the same frames."""
+    keys = [
+        action_data.read_bone(channels, obj.pose.bones[b], None) for b in (chain.parent, chain.child, *chain.middle)
+    ]
+    parent, child, middle = keys[0], keys[1], keys[2:]
+    if (
+        parent is None
+        or child is None
+        or any(k is not None and not np.array_equal(k.frames, parent.frames) for k in keys)
+    ):
         return None
-    return twist_plot.twists(parent.frames, parent.quaternions(), child.quaternions(), geometry)
+    rest = np.tile([1.0, 0.0, 0.0, 0.0], (len(parent.frames), 1))
+    return _ChainKeys(
+        parent.frames,
+        parent.quaternions(),
+        child.quaternions(),
+        [rest if k is None else k.quaternions() for k in middle],
+    )
+
+
+def _twists(keys: _ChainKeys, geometry, parent: np.ndarray, child: np.ndarray) -> twist_plot.Series:
+    """The plotted twists; across a hinge the child's is that of the middle bones and the child together."""
+    carry = engine.carried(geometry, keys.middle)
+    composite = child if carry is None else Q.multiply(carry, child)
+    return twist_plot.twists(keys.frames, parent, composite, geometry)
+
+
+def _series(obj, channels, chain, geometry) -> twist_plot.Series | None:
+    keys = _chain_keys(obj, channels, chain)
+    return None if keys is None else _twists(keys, geometry, keys.parent, keys.child)
 
 
 def _preview(obj, channels, chain, geometry, row, scene) -> twist_plot.Series | None:
     """What Refine Twist would make of the interval: the engine on the chain, at the row's strength."""
-    parent = action_data.read_bone(channels, obj.pose.bones[chain.parent], None)
-    child = action_data.read_bone(channels, obj.pose.bones[chain.child], None)
-    if parent is None or child is None or not np.array_equal(parent.frames, child.frames) or len(parent.frames) < 3:
+    keys = _chain_keys(obj, channels, chain)
+    if keys is None or len(keys.frames) < 3:
         return None
-    frames = parent.frames
+    frames = keys.frames
     settings = scene.twist_refiner
     fps = refine.scene_fps(scene) / float(np.median(np.diff(frames)))
     rows = np.flatnonzero((frames >= row.frame_start) & (frames <= row.frame_end))
     if not rows.size:
         return None
     result = engine.refine_chain(
-        parent.quaternions(),
-        child.quaternions(),
+        keys.parent,
+        keys.child,
         geometry,
         fps=fps,
         settings=engine.RefineSettings(
             settings.threshold, settings.estimator.lower(), settings.max_interval, settings.min_confidence
         ),
         keep=[(int(rows[0]), int(rows[-1]))],
+        middle=keys.middle,
     )
     share = weights(len(frames), [Span(int(rows[0]), int(rows[-1]), row.strength, row.ease)])
     new_parent, new_child = engine.add_twist(
-        parent.quaternions(), child.quaternions(), geometry, -np.radians(result.offset) * share
+        keys.parent, keys.child, geometry, -np.radians(result.offset) * share, keys.middle
     )
-    return twist_plot.twists(frames, new_parent, new_child, geometry)
+    return _twists(keys, geometry, new_parent, new_child)
 
 
 def plot_for(context) -> twist_plot.Plot | None:
@@ -162,9 +199,7 @@ def plot_for(context) -> twist_plot.Plot | None:
 
 
 def _compute(context, obj, action, kept, row) -> twist_plot.Plot | None:
-    from .core.chains import Chain
-
-    chain = Chain(row.bone, row.child)
+    chain = rig_chains.chain_of(obj.data, row.bone, row.child, None, row.form)
     try:
         geometry = rig.chain_geometry(obj.data, chain)
         current = anim_io.channels_in(obj, action)
@@ -183,7 +218,7 @@ def _compute(context, obj, action, kept, row) -> twist_plot.Plot | None:
     rows = twist_plot.window(before.frames, row.frame_start, row.frame_end)
     if rows.size < 2:
         return None
-    title = f"{row.bone} > {row.child}"
+    title = chain.label
     return twist_plot.Plot(
         title, row.frame_start, row.frame_end, twist_plot.clip(before, rows), twist_plot.clip(after, rows), label
     )

@@ -17,6 +17,7 @@ from bpy.props import EnumProperty
 
 from . import anim_io, checks, menus, original, overrides, refine, rig, rig_chains
 from .core import outcome
+from .core.chains import Chain
 from .core.text import plural
 
 EDITORS = (("VIEW3D", "VIEW_3D"), ("GRAPH", "GRAPH_EDITOR"), ("DOPESHEET", "DOPESHEET_EDITOR"))
@@ -109,6 +110,15 @@ def wrapped_label(layout: bpy.types.UILayout, context: bpy.types.Context, text: 
     col = layout.column(align=True)
     for i, line in enumerate(textwrap.wrap(text, chars) or [""]):
         col.label(text=line, icon=icon if i == 0 else "BLANK1" if icon != "NONE" else "NONE")
+
+
+def automatic_label(chain: Chain) -> str:
+    """An automatic chain as the panel lists it: a limb's hinge form is used where its action's
+    middle bone does not twist, and its direct chain otherwise (`core.chain_forms`)."""
+    if not chain.middle:
+        return f"{chain.parent} > {chain.child}"
+    hinges = ", ".join(chain.middle)
+    return f"{chain.label} (across the hinge where {hinges} does not twist)"
 
 
 class TWIST_UL_chains(bpy.types.UIList):
@@ -314,8 +324,8 @@ class TwistChainsPanel(_TwistPanel):
             found = rig_chains.detect(armature)
             wrapped_label(layout, context, "Automatic: " + found.message, icon="AUTO" if found.chains else "ERROR")
             col = layout.column(align=True)
-            for chain in found.chains:
-                col.label(text=f"{chain.parent} > {chain.child}", icon="BONE_DATA")
+            for chain in found.with_hinges():
+                col.label(text=automatic_label(chain), icon="BONE_DATA")
             row = layout.row(align=True)
             row.operator("anim.twist_chains_edit", text="Edit Chains", icon="GREASEPENCIL")
             row.operator("anim.twist_chain_add", text="", icon="ADD")

@@ -220,6 +220,12 @@ class TwistInterval(bpy.types.PropertyGroup):
 
     bone: StringProperty(name="Bone", description="Parent bone of the chain")
     child: StringProperty(name="Child", description="Child bone of the chain")
+    form: EnumProperty(
+        name="Form",
+        description="The form of the chain the interval was found on (across a hinge: read through the bones between)",
+        items=CHAIN_FORM_ITEMS,
+        default="DIRECT",
+    )
     frame_start: IntProperty(name="First Frame", description="First frame with the twist offset (scene frame)")
     frame_end: IntProperty(name="Last Frame", description="Last frame with the twist offset (scene frame)")
     peak: FloatProperty(name="Peak Offset", description="Largest twist offset in the interval, degrees")

@@ -10,6 +10,7 @@ store the results with the action.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -20,7 +21,8 @@ import numpy as np
 from . import action_data, anim_io, checks, original, overrides, results, rig, rig_chains
 from .core import blend, engine, outcome, rate_advice, refine_bvh
 from .core import quaternion as Q
-from .core.chains import Chain
+from .core.chain_forms import FormChoice, choose_forms
+from .core.chains import Chain, ChainDetection
 from .errors import TwistError
 
 FRAME_RANGES = ("ACTION", "SCENE", "PREVIEW")
@@ -43,6 +45,8 @@ class RefineSummary:
     message: str
     detect_only: bool = False
     warnings: list[str] = field(default_factory=list)
+    chains: list[Chain] = field(default_factory=list)
+    """The chains the run refined, in order, each in the form it took."""
 
 
 @dataclass
@@ -97,12 +101,12 @@ def refine_object(
 ) -> RefineSummary:
     """Detect (and unless `detect_only`, remove) twist errors in `obj`'s assigned action.
 
-    `scene` gives the frame rate and ranges. Intervals below `settings.min_confidence` are
-    flagged, not corrected (the engine's floor); a stored interval's Strength below 1 corrects
-    it in part. With
-    `keep_original`, the first run that changes keys keeps a copy of the action as it was
-    (see `original`). Raises a TwistError with a message for the
-    user; the action is then exactly as it was. `report({'WARNING'}, msg)` receives
+    `scene` gives the frame rate and ranges. chains: None for the armature's chain set; an
+    automatic set takes, per limb with a hinge, the form the action supports (`chain_forms`).
+    Intervals below `settings.min_confidence` are flagged, not corrected (the engine's floor); a
+    stored interval's Strength below 1 corrects it in part. With `keep_original`, the first run
+    that changes keys keeps a copy of the action as it was (see `original`). Raises a TwistError
+    with a message for the user; the action is then exactly as it was. `report({'WARNING'}, msg)` receives
     warnings; `progress(done, total)` chain counts.
     """
     t0 = time.perf_counter()
@@ -113,9 +117,12 @@ def refine_object(
         if report is not None:
             report({"WARNING"}, msg)
 
+    automatic = chains is None and checks.is_armature(obj) and rig_chains.is_automatic(obj.data)
     target = _validate(obj, scene, frame_range, chains)
     _say_what_follows(target, warn)
     samples = _samples(target, _usable_chains(target, detect_only, warn, warnings), detect_only, warn)
+    if automatic:
+        samples = _in_chosen_forms(samples, choose_forms(samples.chains, samples.geometries, samples.rotations))
     found = _detect(target, samples, scene, settings, detect_only, progress, warn)
     bones_changed: list[str] = []
     if not detect_only:
@@ -124,9 +131,7 @@ def refine_object(
         bones_changed = [bw.keys.bone for bw in writes]
     seconds = time.perf_counter() - t0
     all_intervals = [iv for ivs in found.intervals.values() for iv in ivs]
-    message, largest = refine_bvh.summary_message(
-        all_intervals, len(samples.chains), bones_changed, seconds, detect_only
-    )
+    message, largest = refine_bvh.summary_message(all_intervals, samples.chains, bones_changed, seconds, detect_only)
     if samples.from_original:
         message += " (from the original take)"
     results.store(
@@ -142,7 +147,41 @@ def refine_object(
     )
     if keep_original and not detect_only and original.original_of(target.action) is not None:
         _remember_keys(target, samples, bones_changed)
-    return RefineSummary(found.intervals, bones_changed, largest, seconds, message, detect_only, warnings)
+    return RefineSummary(
+        found.intervals, bones_changed, largest, seconds, message, detect_only, warnings, samples.chains
+    )
+
+
+def _in_chosen_forms(samples: _Samples, choice: FormChoice) -> _Samples:
+    """The samples of the chains `choice` kept; rotations of the bones no chain uses stay unwritten."""
+    geometries = {c: samples.geometries[c] for c in choice.chains}
+    return dataclasses.replace(samples, chains=choice.chains, geometries=geometries)
+
+
+def automatic_chains(obj: bpy.types.Object, scene: bpy.types.Scene) -> tuple[ChainDetection, FormChoice]:
+    """The armature's automatic chains with each limb's form decided from its action, as a run over
+    the whole action decides it. Without keys to decide from, every limb stays direct."""
+    found = rig_chains.detect(obj.data)
+    if not found.hinges:
+        return found, FormChoice(found.chains)
+    candidates = found.with_hinges()
+    try:
+        target = _validate(obj, scene, "ACTION", candidates)
+        samples = _samples(target, _usable_chains(target, True, _quiet, []), True, _quiet)
+    except TwistError as exc:
+        return found, FormChoice(found.chains, [f"Every limb direct: the hinges are found from the keys, and {exc}"])
+    return found, choose_forms(candidates, samples.geometries, samples.rotations)
+
+
+def _quiet(_message: str) -> None:
+    """Warnings while deciding forms are the run's to give, not the chain list's."""
+
+
+def run_chains(obj: bpy.types.Object, scene: bpy.types.Scene) -> list[Chain]:
+    """The chains a run on `obj` uses: the stored ones, or the automatic ones in the forms its action supports."""
+    if rig_chains.is_automatic(obj.data):
+        return automatic_chains(obj, scene)[1].chains
+    return rig_chains.stored_chains(obj.data)
 
 
 def _validate(obj: bpy.types.Object, scene: bpy.types.Scene, frame_range: str, chains: list[Chain] | None) -> _Target:
@@ -484,7 +523,7 @@ def _kept_samples(keep, chains, samples: int) -> dict[Chain, np.ndarray] | None:
 
 
 def _skip(chain: Chain, reason: str) -> str:
-    return f"Skipped chain {chain.parent} > {chain.child}: {reason}"
+    return f"Skipped chain {chain.label}: {reason}"
 
 
 def _once_each(chains: list[Chain], warn: Warn) -> list[Chain]:

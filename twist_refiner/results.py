@@ -68,6 +68,7 @@ def store(
         item.applied = (fi.corrected and not detect_only) or fi.status == "corrected"
         item.status = (fi.status or ("to_correct" if detect_only or not fi.corrected else "corrected")).upper()
         item.reason = fi.reason
+        item.form = fi.form.upper()
         item.state, item.strength, item.ease = state
     res.active_index = 0 if len(res.intervals) else -1
     res.summary = summary
@@ -94,6 +95,7 @@ def as_frame_interval(item) -> FrameInterval:
         item.applied,
         item.status.lower(),
         item.reason,
+        item.form.lower(),
     )
 
 

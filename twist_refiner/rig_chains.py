@@ -3,8 +3,10 @@
 
 `Armature.twist_refiner_chains` starts empty and not initialized, which means "automatic":
 every caller then gets `detect_chains` on the rest skeleton, without anything being written
-(the panel calls this from `draw()`, where writing is not allowed). Resetting or editing the
-list stores it, and from then on the stored, enabled chains are used as they are.
+(the panel calls this from `draw()`, where writing is not allowed). The automatic set holds
+both forms of each limb with a hinge; a run keeps the one its action supports
+(`refine.automatic_chains`). Resetting or editing the list stores the forms the action
+supports, and from then on the stored, enabled chains are used as they are.
 """
 
 from __future__ import annotations
@@ -38,24 +40,36 @@ def stored_chains(armature: bpy.types.Armature, *, enabled_only: bool = True) ->
 
 
 def item_chain(armature: bpy.types.Armature, item) -> Chain:
-    """The Chain of a chain list item; across a hinge, the bones between parent and child are its middle."""
+    """The Chain of a chain list item."""
+    return chain_of(armature, item.parent, item.child, item.grandchild or None, item.form)
+
+
+def chain_of(armature: bpy.types.Armature, parent: str, child: str, grandchild: str | None, form: str) -> Chain:
+    """The Chain of these bones in a form ('DIRECT' | 'HINGE'); across a hinge, the bones between
+    parent and child are its middle."""
     middle = ()
-    if item.form == "HINGE" and item.parent in armature.bones and item.child in armature.bones:
-        middle = tuple(rig.between(armature, item.parent, item.child) or ())
-    return Chain(item.parent, item.child, item.grandchild or None, middle)
+    if form == "HINGE" and parent in armature.bones and child in armature.bones:
+        middle = tuple(rig.between(armature, parent, child) or ())
+    return Chain(parent, child, grandchild, middle)
+
+
+def is_automatic(armature: bpy.types.Armature) -> bool:
+    """No chain set is stored: the chains come from detection and each limb's form from the data."""
+    return not armature.twist_refiner_chains.initialized
 
 
 def chains_for_object(obj: bpy.types.Object) -> list[Chain]:
-    """The enabled chains of an armature object: stored ones, or automatic ones if none are stored.
+    """The enabled chains of an armature object: stored ones, or the automatic candidates (both
+    forms of each limb with a hinge, in processing order) if none are stored.
 
     Safe in `draw()`: automatic detection is computed, never written.
     """
     if not checks.is_armature(obj):
         return []
     armature = obj.data
-    if armature.twist_refiner_chains.initialized:
+    if not is_automatic(armature):
         return stored_chains(armature)
-    return detect(armature).chains
+    return detect(armature).with_hinges()
 
 
 def fill(armature: bpy.types.Armature, chains: list[Chain]) -> None:
@@ -70,19 +84,6 @@ def fill(armature: bpy.types.Armature, chains: list[Chain]) -> None:
         item.form = "HINGE" if chain.middle else "DIRECT"
     chain_set.active_index = 0 if chains else -1
     chain_set.initialized = True
-
-
-def reset_chains(armature: bpy.types.Armature) -> ChainDetection:
-    """Replace the stored chain set with automatic detection; returns what detection said."""
-    found = detect(armature)
-    fill(armature, found.chains)
-    return found
-
-
-def ensure_stored(armature: bpy.types.Armature) -> None:
-    """Before the first edit: store the automatic chains, so editing starts from what was shown."""
-    if not armature.twist_refiner_chains.initialized:
-        reset_chains(armature)
 
 
 def chain_problems(armature: bpy.types.Armature) -> list[str]:

@@ -24,10 +24,15 @@ def pytest_report_header(config: pytest.Config) -> str | None:
 @pytest.fixture
 def twisted_clip(import_bvh, cmu_clip):
     """CMU 09_03 (file frames 2-121, Euler as imported) with two injected twist errors
-    (`helpers.INJECTED_FOR_REVIEW`). Returns (object, clean rotations per chain bone)."""
+    (`helpers.INJECTED_FOR_REVIEW`). Returns (object, clean rotations per chain bone).
+
+    Its chains are the parent-child ones, stored: the review sees the two injected errors only,
+    not what the chains across the hinge find in the clip itself (test_chain_forms_blender.py)."""
     from tests.blender.helpers import INJECTED_FOR_REVIEW, bone_quats, inject
+    from twist_refiner import rig_chains
 
     obj = import_bvh(cmu_clip("09_03"), frames=(2, 121))
+    rig_chains.fill(obj.data, rig_chains.detect(obj.data).chains)
     clean = {name: bone_quats(obj, name)[1] for chain in INJECTED_FOR_REVIEW for name in (chain.parent, chain.child)}
     for chain, (first, last, degrees) in INJECTED_FOR_REVIEW.items():
         inject(obj, chain, first, last, degrees)

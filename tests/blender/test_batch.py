@@ -206,7 +206,8 @@ def test_chains_file_and_unrecognized_rig(tmp_path):
     result = run_batch(src, "--output", tmp_path / "out", "--chains", chains, "--report", report)
     assert result.returncode == 0, result.stdout + result.stderr
     (entry,) = json.loads(report.read_text())["files"][0]["armatures"]
-    assert entry["chains"] == [{"parent": "LeftArm", "child": "LeftForeArm", "grandchild": "LeftHand"}]
+    arm = {"parent": "LeftArm", "child": "LeftForeArm", "grandchild": "LeftHand", "form": "direct"}
+    assert entry["chains"] == [arm]
 
     chains.write_text(json.dumps([{"parent": "NoSuchBone", "child": "LeftForeArm"}]))
     result = run_batch(src, "--output", tmp_path / "out2", "--chains", chains)
@@ -414,8 +415,11 @@ def test_accuracy_goals_hold_end_to_end_over_every_cmu_clip(tmp_path, cmu_dir):
     """All 98 clips, with the paper's injected errors, through the script with --jobs 2.
 
     The errors are the same draw as the numpy experiment's seed 0 (one stream over the
-    sorted clips), so both layers are scored on identical input."""
+    sorted clips), so both layers are scored on identical input. The paper's protocol runs on
+    the paper's parent-child chains (--chains); the default's chains across the hinge are
+    scored by benchmarks/experiment.py ("all chains")."""
     from twist_refiner.core import metrics
+    from twist_refiner.pipeline import report as report_schema
 
     paths = sorted(cmu_dir.glob("*.bvh"))
     if not paths:
@@ -429,7 +433,10 @@ def test_accuracy_goals_hold_end_to_end_over_every_cmu_clip(tmp_path, cmu_dir):
         twisted, errors, columns = sample.with_twist_errors(clean, rng)
         B.write(in_dir / path.name, twisted, columns)
         cases[path.name] = (clean, B.read(in_dir / path.name), errors)
-    result = run_batch(in_dir, "--output", out_dir, "--jobs", "2", timeout=1200)
+    chains = tmp_path / "chains.json"
+    paper_chains = detect_chains(B.bone_records(B.read(paths[0]))).chains
+    chains.write_text(json.dumps([report_schema.chain_to_json(c) for c in paper_chains]))
+    result = run_batch(in_dir, "--output", out_dir, "--jobs", "2", "--chains", chains, timeout=1200)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
 
     errors_stats, collateral = metrics.ErrorStats(), metrics.ChangeStats()

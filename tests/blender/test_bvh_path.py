@@ -35,14 +35,14 @@ def blender_path(import_bvh, path, mode: str, settings: engine.RefineSettings):
     chains = rig_chains.chains_for_object(obj)
     names = list(dict.fromkeys(n for c in chains for n in (c.parent, c.child)))
     before = {n: action_data.read_bone(channels, obj.pose.bones[n], None).quaternions() for n in names}
-    summary = refine.refine_object(obj, scene=bpy.context.scene, settings=settings, chains=chains, frame_range="ACTION")
+    summary = refine.refine_object(obj, scene=bpy.context.scene, settings=settings, frame_range="ACTION")
     rests = {n: B.rest_rotations(np.array(obj.data.bones[n].matrix_local, dtype=float)[:3, :3]) for n in names}
     for name in summary.bones_changed:
         after = action_data.read_bone(channels, obj.pose.bones[name], None).quaternions()
         B.apply_pose_change(clip, clip.index(name), rests[name], before[name], after)
     # What the import kept of each file rotation (in the file's frames, whatever the rest frame).
     keyed = {n: B.local_from_pose(rests[n], before[n]) for n in names}
-    return chains, summary, clip, keyed
+    return summary.chains, summary, clip, keyed
 
 
 SECONDS = r", \d+\.\d\d s"
@@ -87,9 +87,9 @@ def compare(import_bvh, path, mode: str, settings: engine.RefineSettings, agreem
     ours = [iv for ivs in got.intervals.values() for iv in ivs]
     theirs = [iv for ivs in summary.intervals.values() for iv in ivs]
     assert interval_keys(ours) == interval_keys(theirs), path.name
-    peaks = {(iv.bone, iv.frame_start): iv.peak for iv in theirs}
+    peaks = {(iv.bone, iv.child, iv.frame_start): iv.peak for iv in theirs}
     for iv in ours:
-        assert iv.peak == pytest.approx(peaks[(iv.bone, iv.frame_start)], abs=1e-2)
+        assert iv.peak == pytest.approx(peaks[(iv.bone, iv.child, iv.frame_start)], abs=1e-2)
     assert re.sub(SECONDS, "", got.message) == re.sub(SECONDS, "", summary.message)
     rounding = {
         n: float(np.degrees(Q.angle_between(q, clip.local_rotations(clip.index(n)))).max()) for n, q in keyed.items()

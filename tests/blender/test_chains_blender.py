@@ -22,7 +22,9 @@ def stored(obj) -> list[Chain]:
 def test_each_naming_family_on_a_real_armature(clean_file, family: str) -> None:
     spec = FAMILIES[family]
     obj = build_armature(family, humanoid_bones(spec))
-    assert rig_chains.chains_for_object(obj) == expected_chains(spec)
+    assert rig_chains.detect(obj.data).chains == expected_chains(spec)
+    # Automatic: the direct chains and, after each, the one across the hinge a clip may take instead.
+    assert [c for c in rig_chains.chains_for_object(obj) if not c.middle] == expected_chains(spec)
     # Automatic chains are computed, not stored: draw() may call this.
     assert not obj.data.twist_refiner_chains.initialized
     assert len(obj.data.twist_refiner_chains.chains) == 0

@@ -55,8 +55,11 @@ def test_accuracy_goals_hold_through_the_operator(rotate_mode, clean_file, cmu_d
             "FINISHED"
         }
         obj = bpy.context.active_object
-        chains = rig_chains.chains_for_object(obj)
+        # The paper's protocol on the paper's parent-child chains, stored with the armature; the
+        # default's chains across the hinge are scored by benchmarks/experiment.py ("all chains").
+        chains = rig_chains.detect(obj.data).chains
         assert len(chains) == 10, path.name
+        rig_chains.fill(obj.data, chains)
         geometries = rig.chain_geometries(obj.data, chains)
         bones = sorted({b for c in chains for b in (c.parent, c.child)})
         truth = {b: read(obj, b) for b in bones}

@@ -198,7 +198,7 @@ def _child(space: str) -> None:
 
     bare = build_armature("NoResults", humanoid_bones(FAMILIES["unreal"]))
     bare.animation_data_create().action = bpy.data.actions.new("Idle")
-    rig_chains.reset_chains(bare.data)
+    rig_chains.fill(bare.data, rig_chains.detect(bare.data).chains)
     bare.data.twist_refiner_chains.chains[0].child = "missing_bone"
 
     tentacle = build_armature(

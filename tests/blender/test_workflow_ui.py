@@ -115,8 +115,8 @@ def test_detect_changes_nothing_and_the_values_a_run_used_show_in_the_sidebar(tw
     assert res.threshold == 130.0
 
 
-def test_edit_chains_stores_the_automatic_chains(twisted_clip) -> None:
-    obj, _clean = twisted_clip
+def test_edit_chains_stores_the_automatic_chains(import_bvh, cmu_clip) -> None:
+    obj = import_bvh(cmu_clip("09_03"), frames=(2, 121))
     chain_set = obj.data.twist_refiner_chains
     assert not chain_set.initialized
     with bpy.context.temp_override(object=obj, active_object=obj):

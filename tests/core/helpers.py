@@ -23,6 +23,47 @@ from twist_refiner.core.chains import Chain
 # --- Files ---------------------------------------------------------------------------------
 
 
+HINGE_EVENT = ("05_13", "RightArm", 434, 444)
+"""A real error across the elbow (issue 13): CMU 05_13's upper arm flips its roll by ~160° over
+frames 434-444 while the forearm, a hinge, does not twist and the hand turns the other way."""
+
+
+@dataclass(frozen=True)
+class HingeEventOutcome:
+    """What a default run's report and output file say about `HINGE_EVENT`."""
+
+    chain: dict | None  # the report's chain from the upper arm across the elbow, if any
+    interval: dict | None  # the report's largest interval of that chain over the event's frames
+    arm_moved: float  # degrees: the largest change of the upper arm's rotation over the event
+    hand_moved: float  # degrees: the largest change of the hand's global orientation, every frame
+    forearm_changed: bool  # any of the forearm's rotation values rewritten
+
+
+def hinge_event_outcome(src: Path, out: Path, record: dict) -> HingeEventOutcome:
+    """Read the default run on `HINGE_EVENT`'s clip: `record` is its file entry in the report."""
+    from twist_refiner.core.experiment import global_rotation
+
+    _name, parent, first, last = HINGE_EVENT
+    chains = [c for a in record["armatures"] for c in a["chains"] if c["parent"] == parent and c.get("middle")]
+    chain_rows = [iv for iv in record["intervals"] if (iv["bone"], iv["child"]) == (parent, "RightHand")]
+    hits = [iv for iv in chain_rows if first <= iv["last_frame"] and iv["first_frame"] <= last]
+    before, after = B.read(src), B.read(out)
+    arm = before.index(parent)
+    span = slice(first - 1, last)  # frames count from 1
+    arm_moved = np.degrees(Q.angle_between(after.local_rotations(arm)[span], before.local_rotations(arm)[span]))
+    hand = np.degrees(
+        Q.angle_between(global_rotation(after, {}, "RightHand"), global_rotation(before, {}, "RightHand"))
+    )
+    forearm = before.rotation_columns(before.index("RightForeArm"))
+    return HingeEventOutcome(
+        chains[0] if chains else None,
+        max(hits, key=lambda iv: abs(iv["peak"])) if hits else None,
+        float(arm_moved.max()),
+        float(hand.max()),
+        bool(np.any(after.motion[:, forearm] != before.motion[:, forearm])),
+    )
+
+
 def digest(path: Path) -> str:
     """The file's SHA-256: to show that an input was not written."""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()

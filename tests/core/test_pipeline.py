@@ -172,7 +172,9 @@ def test_file_record_json_round_trip_and_keys():
         "chains": [],
         "skipped": "no chains",
     }
-    assert data["armatures"][0]["chains"] == [{"parent": "LeftArm", "child": "LeftForeArm", "grandchild": "LeftHand"}]
+    assert data["armatures"][0]["chains"] == [
+        {"parent": "LeftArm", "child": "LeftForeArm", "grandchild": "LeftHand", "form": "direct"}
+    ]
     assert report.FileRecord.from_json(data) == _record()
 
 

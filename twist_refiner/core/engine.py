@@ -889,21 +889,26 @@ def refine_chain(
 
 
 HINGE_TWIST = np.radians(1.0)
-"""A middle bone is a hinge in a clip when its median twist about the chain axis is below this."""
+"""A middle bone is a hinge in a clip when its twist about the chain axis is below this: at the
+median for a chain set by hand, on every sample for the automatic choice (`chain_forms`)."""
 
 
-def hinge_problem(chain: Chain, geometry: ChainGeometry, rotations: dict[str, np.ndarray]) -> str:
+def hinge_problem(chain: Chain, geometry: ChainGeometry, rotations: dict[str, np.ndarray], *, anywhere=False) -> str:
     """Why `chain`'s middle bones are not hinges in these rotations, or "" when they are (or it has none).
 
     A middle bone that twists about the chain axis can take the counter-twist itself, and
-    the chain's twist would be read across a joint that is not carried along. The median
-    is used so that errors, which last a small part of a clip, do not change the answer.
+    the chain's twist would be read across a joint that is not carried along. By default the
+    median is used so that errors, which last a small part of a clip, do not change the answer
+    for a chain the user set. `anywhere` asks whether the bone twists on any sample: an error
+    turned back in the middle bone itself is then the direct chain's, which the chain across
+    the hinge would otherwise read as its own and hand to the bone below.
     """
     for name, rest in zip(chain.middle, geometry.middle_rest, strict=True):
         axis = Q.rotate(Q.conjugate(rest), geometry.axis)
-        twist = float(np.median(np.abs(Q.twist_angle(rotations[name], axis))))
+        twists = np.abs(Q.twist_angle(rotations[name], axis))
+        twist, how = (float(np.max(twists)), "up to") if anywhere else (float(np.median(twists)), "median")
         if twist >= HINGE_TWIST:
-            return f'"{name}" twists about the chain axis (median {np.degrees(twist):.1f}°), so it is not a hinge here'
+            return f'"{name}" twists about the chain axis ({how} {np.degrees(twist):.1f}°), so it is not a hinge here'
     return ""
 
 

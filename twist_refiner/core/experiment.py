@@ -22,6 +22,7 @@ import numpy as np
 from . import bvh as bvh_io
 from . import engine, metrics, synthetic
 from . import quaternion as Q
+from .chain_forms import choose_forms
 from .chains import Chain, detect_chains, with_hinges
 
 PROTOCOLS = ("plain", "natural", "hinge", "hinge natural")
@@ -66,6 +67,11 @@ class Skeleton:
     def order(self) -> list[Chain]:
         """Every chain in processing order."""
         return with_hinges(self.chains, self.hinges)
+
+    @property
+    def automatic(self) -> list[Chain]:
+        """The chains a run with the defaults refines: each limb in the form this clip supports."""
+        return choose_forms(self.order, self.geometries, self.rotations).chains
 
     @property
     def samples(self) -> int:
@@ -283,10 +289,10 @@ def _twists(skel: Skeleton, chain: Chain, rotations: dict[str, np.ndarray]):
 
 
 def real_intervals(skel: Skeleton, settings: engine.RefineSettings | None = None):
-    """Every interval the engine lists in the clip as it is, with evidence; and the refined rotations."""
+    """Every interval a default run lists in the clip as it is, with evidence; and the refined rotations."""
     settings = settings or engine.RefineSettings()
     refined, results = engine.refine_chains(
-        skel.rotations, skel.order, skel.geometries, fps=skel.fps, settings=settings
+        skel.rotations, skel.automatic, skel.geometries, fps=skel.fps, settings=settings
     )
     out = []
     for chain, result in results.items():
@@ -323,9 +329,11 @@ class EventCheck:
 
 
 def check_event(skel: Skeleton, clip: bvh_io.BVH, parent: str, first: int, last: int) -> EventCheck:
-    """Whether a known error at frames first..last of `parent`'s hinge chain is flagged and cleanly corrected."""
-    chain = next(c for c in skel.order if c.parent == parent and c.form == "hinge")
-    refined, results = engine.refine_chains(skel.rotations, skel.order, skel.geometries, fps=skel.fps)
+    """Whether a default run flags a known error at frames first..last of `parent`'s hinge chain and
+    corrects it cleanly; a clip whose limb stays direct has no hinge chain there (StopIteration)."""
+    chains = skel.automatic
+    chain = next(c for c in chains if c.parent == parent and c.form == "hinge")
+    refined, results = engine.refine_chains(skel.rotations, chains, skel.geometries, fps=skel.fps)
     # The event's interval: the largest offset listed across its frames.
     hits = sorted(
         (iv for iv in results[chain].intervals if iv.first <= last and iv.last >= first), key=lambda iv: -abs(iv.peak)

@@ -20,6 +20,7 @@ from . import bvh as B
 from . import engine, outcome, rate_advice, rest
 from . import quaternion as Q
 from .bvh_import import ImportedRig, import_rig, pose_rotations
+from .chain_forms import choose_forms
 from .chains import Chain, detect_chains
 from .text import plural
 
@@ -45,6 +46,8 @@ class FrameInterval:
     status: str = ""
     """A key of core.outcome.STATUS_LABELS ("" for "corrected" or "to_correct" by `corrected`)."""
     reason: str = ""
+    form: str = "direct"
+    """The chain's form (`Chain.form`): a "hinge" row's twist is read across the bones between."""
 
 
 @dataclass
@@ -67,10 +70,12 @@ class BVHRefinement:
 
 
 def summary_message(
-    intervals: list[FrameInterval], chain_count: int, bones_changed: list[str], seconds: float, detect_only: bool
+    intervals: list[FrameInterval], chains: list[Chain], bones_changed: list[str], seconds: float, detect_only: bool
 ) -> tuple[str, float]:
     """The one-line summary of a run, as the operator reports it and the batch records it, and the
-    largest offset it corrected (or found)."""
+    largest offset it corrected (or found). It names the chains that ran across a hinge: which
+    form a limb took is decided per clip, and it changes what can be found."""
+    chain_count = len(chains)
     applied = [iv for iv in intervals if iv.corrected] if not detect_only else []
     shown = applied if not detect_only else intervals
     largest = max((abs(iv.peak) for iv in shown), default=0.0)
@@ -87,7 +92,15 @@ def summary_message(
             f"Refined {plural(len(applied), 'interval')} on {plural(len(bones_changed), 'bone')}, "
             f"largest {largest:.0f}°, {seconds:.2f} s"
         )
-    return message + _left_alone(intervals, detect_only), largest
+    return message + _left_alone(intervals, detect_only) + _across_hinges(chains), largest
+
+
+def _across_hinges(chains: list[Chain]) -> str:
+    """ "; 2 of 10 chains across a hinge (RightArm, LeftArm)", or "" when every chain is direct."""
+    parents = [c.parent for c in chains if c.middle]
+    if not parents:
+        return ""
+    return f"; {len(parents)} of {plural(len(chains), 'chain')} across a hinge ({', '.join(parents)})"
 
 
 def _left_alone(intervals: list[FrameInterval], detect_only: bool) -> str:
@@ -104,8 +117,9 @@ def _left_alone(intervals: list[FrameInterval], detect_only: bool) -> str:
 
 
 def detected_chains(clip: B.BVH, rig: ImportedRig | None = None) -> list[Chain]:
-    """The chains automatic detection finds on the armature the importer would make."""
-    return detect_chains((rig or import_rig(clip)).bone_records()).chains
+    """The chains automatic detection allows on the armature the importer would make: both forms
+    of each limb with a hinge, in processing order; `refine_bvh` keeps the one the data support."""
+    return detect_chains((rig or import_rig(clip)).bone_records()).with_hinges()
 
 
 def _between(rig: ImportedRig, parent: int, child: int) -> list[int] | None:
@@ -119,7 +133,7 @@ def _between(rig: ImportedRig, parent: int, child: int) -> list[int] | None:
 
 
 def _skip(chain: Chain, reason: str) -> str:
-    return f"Skipped chain {chain.parent} > {chain.child}: {reason}"
+    return f"Skipped chain {chain.label}: {reason}"
 
 
 def _geometry(rig: ImportedRig, chain: Chain) -> engine.ChainGeometry:
@@ -132,9 +146,12 @@ def _geometry(rig: ImportedRig, chain: Chain) -> engine.ChainGeometry:
     p, c = rig.index(chain.parent), rig.index(chain.child)
     if _between(rig, p, c) is None:
         raise ValueError(f'"{chain.child}" is not below "{chain.parent}" in the hierarchy')
+    if chain.middle and tuple(rig.names[i] for i in _between(rig, p, c)[::-1]) != chain.middle:
+        raise ValueError("its middle bones are not the bones between parent and child")
     g = rig.heads[rig.index(chain.grandchild)] if chain.grandchild else None
+    middle = tuple((rig.matrices[rig.index(m)], rig.heads[rig.index(m)]) for m in chain.middle)
     try:
-        return rest.chain_geometry(chain, rig.matrices[p], rig.heads[p], rig.matrices[c], rig.heads[c], g)
+        return rest.chain_geometry(chain, rig.matrices[p], rig.heads[p], rig.matrices[c], rig.heads[c], g, middle)
     except ValueError as exc:
         raise ValueError(str(exc).removeprefix(f"Chain {chain.parent} > {chain.child}: ")) from None
 
@@ -164,7 +181,9 @@ def _usable(clip: B.BVH, rig: ImportedRig, chains: list[Chain], name: str, warni
         warnings.append(f"Skipped chains without rotation keys: {names}")
     kept = []
     for chain in used:
-        moving = [i for i in _between(rig, rig.index(chain.parent), rig.index(chain.child)) if rotates(i)]
+        # A chain across a hinge carries its middle bones along, rotating or not.
+        between = [] if chain.middle else _between(rig, rig.index(chain.parent), rig.index(chain.child))
+        moving = [i for i in between if rotates(i)]
         if moving:
             warnings.append(_skip(chain, ", ".join(f'"{rig.names[i]}"' for i in moving) + " between them rotates"))
         else:
@@ -216,6 +235,7 @@ def frame_intervals(
                     iv.corrected and not ignored,
                     what.status,
                     what.reason,
+                    chain.form,
                 )
             )
         out[chain] = rows
@@ -232,14 +252,16 @@ def refine_bvh(
 ) -> BVHRefinement:
     """Detect (and unless `detect_only`, remove) twist errors in `clip`; `clip` itself is not changed.
 
-    settings: None for the defaults. chains: None for automatic detection. name: what the
+    settings: None for the defaults. chains: None for automatic detection, each limb with a
+    hinge taking the form this clip's rotations support (`chain_forms`). name: what the
     messages call the armature (the importer names it after the file). Raises RefineError (or
     bvh.BVHError for a joint without three rotation channels) with a message for the user.
     """
     t0 = time.perf_counter()
     settings = settings or engine.RefineSettings()
     rig = import_rig(clip)
-    chains = list(detected_chains(clip, rig) if chains is None else chains)
+    automatic = chains is None
+    chains = list(detected_chains(clip, rig) if automatic else chains)
     if not chains:
         raise RefineError(f'No joint chains found on "{name}"; give the chains')
     warnings: list[str] = []
@@ -248,8 +270,10 @@ def refine_bvh(
         raise RefineError(
             f"The chain bones have {clip.frame_count} keyed frame(s) in the action; refining needs at least 3"
         )
-    bones = list(dict.fromkeys(n for c in used for n in (c.parent, c.child)))
+    bones = list(dict.fromkeys(n for c in used for n in c.bones))
     rotations = {n: pose_rotations(clip, rig, rig.index(n)) for n in bones}
+    if automatic:
+        used = choose_forms(used, geometries, rotations).chains
     fps = clip.fps
     try:
         current, results = engine.refine_chains(rotations, used, geometries, fps=fps, settings=settings)
@@ -280,5 +304,5 @@ def refine_bvh(
             B.apply_pose_change(out, i, rig.rest[i], rotations[bone], current[bone])
             columns += out.rotation_columns(i)
     flat = [iv for ivs in intervals.values() for iv in ivs]
-    message, _largest = summary_message(flat, len(used), changed, time.perf_counter() - t0, detect_only)
+    message, _largest = summary_message(flat, used, changed, time.perf_counter() - t0, detect_only)
     return BVHRefinement(used, intervals, changed, message, out, columns, clip, warnings)

@@ -60,11 +60,12 @@ def refine_file(item: Item, options: Options, record: FileRecord) -> None:
     entry.chains = chains
     try:
         result = refine_bvh.refine_bvh(
-            clip, options.settings, chains=chains, detect_only=options.detect_only, name=name
+            clip, options.settings, chains=options.chains, detect_only=options.detect_only, name=name
         )
     except (refine_bvh.RefineError, core_bvh.BVHError) as exc:
         raise FileError(f'"{name}": {exc}') from None
-    entry.intervals = [IntervalRecord.from_interval(iv) for c in chains for iv in result.intervals.get(c, [])]
+    entry.chains = result.chains
+    entry.intervals = [IntervalRecord.from_interval(iv) for c in result.chains for iv in result.intervals.get(c, [])]
     entry.bones_changed = list(result.bones_changed)
     entry.message = result.message
     record.intervals += entry.intervals

@@ -69,7 +69,7 @@ def _refine_armatures(
                 obj,
                 scene=_scene_of(obj),
                 settings=options.settings,
-                chains=chains,
+                chains=options.chains,
                 frame_range="ACTION",
                 detect_only=options.detect_only,
             )
@@ -78,7 +78,10 @@ def _refine_armatures(
                 raise FileError(f'"{obj.name}": {exc}') from None
             entry.skipped = str(exc)
             continue
-        entry.intervals = [IntervalRecord.from_interval(iv) for c in chains for iv in summary.intervals.get(c, [])]
+        entry.chains = summary.chains
+        entry.intervals = [
+            IntervalRecord.from_interval(iv) for c in summary.chains for iv in summary.intervals.get(c, [])
+        ]
         entry.bones_changed = list(summary.bones_changed)
         entry.message = summary.message
         record.intervals += entry.intervals

@@ -22,8 +22,9 @@ STATUSES = ("ok", "error", "skipped")
 
 
 def chain_to_json(chain: Chain) -> dict:
-    """A chain as the report and --chains files write it; `middle` only for a chain across a hinge."""
-    out = {"parent": chain.parent, "child": chain.child, "grandchild": chain.grandchild}
+    """A chain as the report and --chains files write it: its form ("direct" or "hinge") for the
+    reader, who cannot tell which one detection took; `middle` only for a chain across a hinge."""
+    out = {"parent": chain.parent, "child": chain.child, "grandchild": chain.grandchild, "form": chain.form}
     if chain.middle:
         out["middle"] = list(chain.middle)
     return out
@@ -219,18 +220,25 @@ class FileRecord:
         )
 
 
-CSV_FIELDS = ("input", "object", "action", *(f.name for f in dataclasses.fields(IntervalRecord)))
-"""Columns of the CSV form of a report: one row per interval, with its file, object and action."""
+CSV_FIELDS = ("input", "object", "action", *(f.name for f in dataclasses.fields(IntervalRecord)), "form")
+"""Columns of the CSV form of a report: one row per interval, with its file, object, action and
+the form of its chain ("direct" or "hinge", "" when the chain is not in the armature's list)."""
 
 
 def csv_rows(records: list[FileRecord]) -> list[dict]:
     """The report's intervals as CSV rows (see CSV_FIELDS), armature by armature."""
     return [
-        {"input": record.input, "object": armature.object, "action": armature.action, **iv.to_json()}
+        {"input": record.input, "object": armature.object, "action": armature.action, **iv.to_json(), "form": form}
         for record in records
         for armature in record.armatures
-        for iv in armature.intervals or []
+        for iv, form in _with_forms(armature)
     ]
+
+
+def _with_forms(armature: ArmatureRecord) -> list[tuple[IntervalRecord, str]]:
+    """Each interval of the armature with its chain's form, found by (parent, child)."""
+    forms = {(c.parent, c.child): c.form for c in armature.chains or []}
+    return [(iv, forms.get((iv.bone, iv.child), "")) for iv in armature.intervals or []]
 
 
 def progress_line(done: int, total: int, record: FileRecord) -> str:
