@@ -131,3 +131,14 @@ def test_too_short_a_clip_is_refused():
     short = B.BVH(clip.joints, clip.frame_time, clip.motion[:2].copy())
     with pytest.raises(refine_bvh.RefineError, match="at least 3"):
         refine_bvh.refine_bvh(short)
+
+
+def test_intervals_too_long_are_told_the_files_own_rate_not_a_scenes():
+    """A BVH read without a scene has its file's rate: no rate to change is suggested, only the limit."""
+    _clean, twisted, _errors = twisted_walk()
+    result = refine_bvh.refine_bvh(twisted, engine.RefineSettings(max_interval=0.05))
+    advice = [w for w in result.warnings if "not corrected" in w]
+    assert len(advice) == 1, result.warnings
+    assert "Longest Interval (0.05 s = 6 frames at 120 fps)" in advice[0]
+    assert "120 fps is the file's own frame rate" in advice[0] and "--max-interval" in advice[0]
+    assert "Output Properties" not in advice[0] and "would be" not in advice[0]

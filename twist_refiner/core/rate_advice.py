@@ -6,7 +6,8 @@ scene one key per frame: the threshold (°/s) and the Longest Interval (s) are t
 24 fps, five times too coarse and too short, and an error that lasts 0.6 s of capture looks
 like 3 s. When intervals were left alone for being too long, the chains are run again at
 common capture rates to find whether one of them would correct them, so the user can be told
-exactly what to change.
+exactly what to change. A BVH read without a scene has its file's own rate: it gets the
+advice without the search.
 """
 
 from __future__ import annotations
@@ -53,13 +54,21 @@ def _listed(rates: list[float]) -> str:
     return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " or " + names[-1]
 
 
-def advice(count: int, limits: outcome.Limits, rates: list[float]) -> str:
-    """What to tell the user about `count` intervals left alone for being too long."""
+def advice(count: int, limits: outcome.Limits, rates: list[float], *, file_rate: bool = False) -> str:
+    """What to tell the user about `count` intervals left alone for being too long.
+
+    file_rate: the rate is the clip file's own (a BVH read without a scene), so there is no
+    other rate to suggest: `rates` is not looked at."""
     frames = round(limits.seconds * limits.fps)
     text = (
         f"{count} flagged interval{'s were' if count != 1 else ' was'} not corrected: the offset lasted longer than "
         f"Longest Interval ({limits.seconds:.3g} s = {frames} frames at {limits.fps:.4g} fps). "
     )
+    if file_rate:
+        return text + (
+            f"{limits.fps:.4g} fps is the file's own frame rate, so if these are real errors, raise the longest "
+            "interval (--max-interval) and run again."
+        )
     if rates:
         return text + (
             f"At {_listed(rates)} fps {'they' if count != 1 else 'it'} would be. If the take was captured at a higher "

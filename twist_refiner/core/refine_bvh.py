@@ -289,11 +289,8 @@ def refine_bvh(
     )
     intervals = frame_intervals(results, detect_only, bounds, np.arange(clip.frame_count) + FIRST_FRAME)
     too_long = rate_advice.too_long_count(results, bounds)
-    if too_long:
-        rates = rate_advice.correcting_rates(
-            rotations, used, geometries, settings=settings, fps=fps, spacing=1.0, range_limited=False
-        )
-        warnings.append(rate_advice.advice(too_long, bounds, rates))
+    if too_long:  # the rate is the file's own Frame Time: no other rate to try
+        warnings.append(rate_advice.advice(too_long, bounds, [], file_rate=True))
     changed = [] if detect_only else [n for n in bones if Q.moved(current[n], rotations[n]).any()]
     out = None
     columns: list[int] = []
