@@ -544,8 +544,16 @@ def apply_pose_change(bvh: BVH, index: int, rest: np.ndarray, old_pose: np.ndarr
     """Rewrite joint `index`'s rotation channels for a change of its pose-bone rotations.
 
     The importer sets pose = R_rest⁻¹ · R_bvh · R_rest, so the file's new rotation is
-    (R_rest · Δ · R_rest⁻¹) · R_bvh with Δ = pose_new · pose_old⁻¹; frames left alone get
-    Δ = identity and keep their values.
+    (R_rest · Δ · R_rest⁻¹) · R_bvh with Δ = pose_new · pose_old⁻¹. Only the frames whose pose
+    changed are converted: the others keep their values bit for bit (and cost nothing).
     """
-    delta = Q.multiply(new_pose, Q.conjugate(old_pose))
-    bvh.set_local_rotations(index, Q.multiply(local_from_pose(rest, delta), bvh.local_rotations(index)))
+    old_pose, new_pose = np.asarray(old_pose, dtype=float), np.asarray(new_pose, dtype=float)
+    rows = np.flatnonzero((new_pose != old_pose).any(axis=1))
+    if not rows.size:
+        return
+    cols = bvh.rotation_columns(index)
+    order = bvh.rotation_order(index)
+    old = np.radians(bvh.motion[np.ix_(rows, cols)])
+    delta = Q.multiply(new_pose[rows], Q.conjugate(old_pose[rows]))
+    rotations = Q.multiply(local_from_pose(rest, delta), Q.from_euler(old, order))
+    bvh.motion[np.ix_(rows, cols)] = np.degrees(Q.to_euler(rotations, order, reference=old))
