@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from tests.blender.helpers import run_batch
-from tests.core.helpers import HINGE_EVENT, hinge_event_outcome
+from tests.core.helpers import HINGE_EVENT, hinge_event_outcome, twisted_walk_file
 from twist_refiner import anim_io, rig_chains
 from twist_refiner.core import bvh as B
 from twist_refiner.core import sample
@@ -34,10 +34,7 @@ def test_batch_default_run_fixes_the_real_elbow_flip(cmu_clip, tmp_path, path):
 
 
 def test_batch_keeps_twisting_forearms_direct(tmp_path):
-    src = tmp_path / "walk.bvh"
-    clean = sample.walk(seconds=2.0, seed=0)
-    twisted, _errors, columns = sample.with_twist_errors(clean, np.random.default_rng(0))
-    B.write(src, twisted, columns)
+    src = twisted_walk_file(tmp_path / "walk.bvh")
     report = tmp_path / "report.json"
     result = run_batch(src, "--output", tmp_path / "out", "--report", report, "--bvh-through-blender")
     assert result.returncode == 0, result.stdout + result.stderr

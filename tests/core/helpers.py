@@ -16,11 +16,19 @@ from pathlib import Path
 import numpy as np
 
 from twist_refiner.core import bvh as B
-from twist_refiner.core import engine, synthetic
+from twist_refiner.core import engine, sample, synthetic
 from twist_refiner.core import quaternion as Q
 from twist_refiner.core.chains import Chain
 
 # --- Files ---------------------------------------------------------------------------------
+
+
+def twisted_walk_file(path: Path, seed: int = 0) -> Path:
+    """The sample walk (its forearms and shins twist: full 3-DOF joints) with the paper's errors, written to `path`."""
+    clean = sample.walk(seconds=2.0, seed=seed)
+    twisted, _errors, columns = sample.with_twist_errors(clean, np.random.default_rng(seed))
+    B.write(path, twisted, columns)
+    return path
 
 
 HINGE_EVENT = ("05_13", "RightArm", 434, 444)

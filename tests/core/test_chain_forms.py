@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tests.core.helpers import HINGE_EVENT, hinge_event_outcome
+from tests.core.helpers import HINGE_EVENT, hinge_event_outcome, twisted_walk_file
 from twist_refiner.core import bvh as B
 from twist_refiner.core import quaternion as Q
 from twist_refiner.core import refine_bvh, sample
@@ -98,10 +98,7 @@ def test_an_error_turned_back_in_the_forearm_keeps_that_arm_direct(cmu_clip):
 
 
 def test_console_default_run_keeps_3dof_limbs_direct(tmp_path):
-    src = tmp_path / "walk.bvh"
-    clean = sample.walk(seconds=2.0, seed=0)
-    twisted, _errors, columns = sample.with_twist_errors(clean, np.random.default_rng(0))
-    B.write(src, twisted, columns)
+    src = twisted_walk_file(tmp_path / "walk.bvh")
     report = tmp_path / "report.json"
     result = console(src, "--output", tmp_path / "out", "--report", report)
     assert result.returncode == 0, result.stdout + result.stderr
