@@ -62,7 +62,7 @@ def build(rotate_mode: str, frames: int, rng: np.random.Generator, load: str) ->
         for axis in axes:
             q = Q.multiply(Q.from_axis_angle(axis, synthetic.smooth_noise(frames, fps, rng, 40.0)), q)
         rotations[pb.name] = q
-    chains = rig_chains.chains_for_object(obj)
+    chains = direct_chains(obj)
     geometries = rig.chain_geometries(obj.data, chains)
     if LOADS[load] is not None:
         rotations, _errors = synthetic.inject_level_shifts(rotations, chains, geometries, rng, **LOADS[load])
@@ -90,9 +90,15 @@ def build(rotate_mode: str, frames: int, rng: np.random.Generator, load: str) ->
     return obj
 
 
+def direct_chains(obj: bpy.types.Object) -> list:
+    """The automatic parent-child chains: every bone here twists on all three axes, so the operator
+    keeps each limb direct, and the loads inject through the chains it refines."""
+    return [c for c in rig_chains.chains_for_object(obj) if not c.middle]
+
+
 def chain_curves(obj: bpy.types.Object) -> list[bpy.types.FCurve]:
     channels = anim_io.channels_for(obj)
-    bones = dict.fromkeys(n for c in rig_chains.chains_for_object(obj) for n in (c.parent, c.child))
+    bones = dict.fromkeys(n for c in direct_chains(obj) for n in (c.parent, c.child))
     out = []
     for name in bones:
         pb = obj.pose.bones[name]
