@@ -123,7 +123,7 @@ def _chain_keys(obj, channels, chain) -> _ChainKeys | None:
         or any(k is not None and not np.array_equal(k.frames, parent.frames) for k in keys)
     ):
         return None
-    rest = np.tile([1.0, 0.0, 0.0, 0.0], (len(parent.frames), 1))
+    rest = Q.identity((len(parent.frames),))
     return _ChainKeys(
         parent.frames,
         parent.quaternions(),

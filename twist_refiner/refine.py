@@ -287,7 +287,7 @@ def _samples(
         rotations[name] = bk.quaternions() if np.array_equal(bk.frames, timeline) else bk.sample(timeline)
     # A hinge chain's middle bone without rotation keys keeps its rest pose throughout.
     for name in {m for c in used for m in c.middle if keys[m] is None}:
-        rotations[name] = np.tile([1.0, 0.0, 0.0, 0.0], (len(timeline), 1))
+        rotations[name] = Q.identity((len(timeline),))
     obj, action, channels, limits = target.obj, target.action, target.channels, target.limits
     from_original = None if detect_only else _original_rotations(obj, action, channels, bones, keys, limits, timeline)
     if from_original is not None:

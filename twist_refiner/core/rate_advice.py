@@ -54,21 +54,26 @@ def _listed(rates: list[float]) -> str:
     return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " or " + names[-1]
 
 
-def advice(count: int, limits: outcome.Limits, rates: list[float], *, file_rate: bool = False) -> str:
-    """What to tell the user about `count` intervals left alone for being too long.
-
-    file_rate: the rate is the clip file's own (a BVH read without a scene), so there is no
-    other rate to suggest: `rates` is not looked at."""
+def _not_corrected(count: int, limits: outcome.Limits) -> str:
     frames = round(limits.seconds * limits.fps)
-    text = (
+    return (
         f"{count} flagged interval{'s were' if count != 1 else ' was'} not corrected: the offset lasted longer than "
         f"Longest Interval ({limits.seconds:.3g} s = {frames} frames at {limits.fps:.4g} fps). "
     )
-    if file_rate:
-        return text + (
-            f"{limits.fps:.4g} fps is the file's own frame rate, so if these are real errors, raise the longest "
-            "interval (--max-interval) and run again."
-        )
+
+
+def advice_at_file_rate(count: int, limits: outcome.Limits) -> str:
+    """What to tell the user about `count` intervals too long in a clip read at its file's own rate
+    (a BVH without a scene): there is no other rate to suggest."""
+    return _not_corrected(count, limits) + (
+        f"{limits.fps:.4g} fps is the file's own frame rate, so if these are real errors, raise the longest "
+        "interval (--max-interval) and run again."
+    )
+
+
+def advice(count: int, limits: outcome.Limits, rates: list[float]) -> str:
+    """What to tell the user about `count` intervals left alone for being too long."""
+    text = _not_corrected(count, limits)
     if rates:
         return text + (
             f"At {_listed(rates)} fps {'they' if count != 1 else 'it'} would be. If the take was captured at a higher "

@@ -144,9 +144,10 @@ def _geometry(rig: ImportedRig, chain: Chain) -> engine.ChainGeometry:
     if chain.parent == chain.child:
         raise ValueError(f'"{chain.parent}" is both parent and child')
     p, c = rig.index(chain.parent), rig.index(chain.child)
-    if _between(rig, p, c) is None:
+    between = _between(rig, p, c)
+    if between is None:
         raise ValueError(f'"{chain.child}" is not below "{chain.parent}" in the hierarchy')
-    if chain.middle and tuple(rig.names[i] for i in _between(rig, p, c)[::-1]) != chain.middle:
+    if chain.middle and tuple(rig.names[i] for i in between[::-1]) != chain.middle:
         raise ValueError("its middle bones are not the bones between parent and child")
     g = rig.heads[rig.index(chain.grandchild)] if chain.grandchild else None
     middle = tuple((rig.matrices[rig.index(m)], rig.heads[rig.index(m)]) for m in chain.middle)
@@ -290,7 +291,7 @@ def refine_bvh(
     intervals = frame_intervals(results, detect_only, bounds, np.arange(clip.frame_count) + FIRST_FRAME)
     too_long = rate_advice.too_long_count(results, bounds)
     if too_long:  # the rate is the file's own Frame Time: no other rate to try
-        warnings.append(rate_advice.advice(too_long, bounds, [], file_rate=True))
+        warnings.append(rate_advice.advice_at_file_rate(too_long, bounds))
     changed = [] if detect_only else [n for n in bones if Q.moved(current[n], rotations[n]).any()]
     out = None
     columns: list[int] = []
