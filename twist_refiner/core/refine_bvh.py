@@ -250,17 +250,19 @@ def refine_bvh(
     chains: list[Chain] | None = None,
     detect_only: bool = False,
     name: str = "clip",
+    rig: ImportedRig | None = None,
 ) -> BVHRefinement:
     """Detect (and unless `detect_only`, remove) twist errors in `clip`; `clip` itself is not changed.
 
     settings: None for the defaults. chains: None for automatic detection, each limb with a
     hinge taking the form this clip's rotations support (`chain_forms`). name: what the
-    messages call the armature (the importer names it after the file). Raises RefineError (or
+    messages call the armature (the importer names it after the file). rig: `import_rig(clip)`, if
+    the caller has made it already. Raises RefineError (or
     bvh.BVHError for a joint without three rotation channels) with a message for the user.
     """
     t0 = time.perf_counter()
     settings = settings or engine.RefineSettings()
-    rig = import_rig(clip)
+    rig = rig or import_rig(clip)
     automatic = chains is None
     chains = list(detected_chains(clip, rig) if automatic else chains)
     if not chains:

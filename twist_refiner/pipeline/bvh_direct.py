@@ -14,6 +14,7 @@ from pathlib import Path
 
 from ..core import bvh as core_bvh
 from ..core import refine_bvh
+from ..core.bvh_import import import_rig
 from . import steps
 from .arguments import Options
 from .files import FileError, Item
@@ -53,14 +54,15 @@ def refine_file(item: Item, options: Options, record: FileRecord) -> None:
     first = refine_bvh.FIRST_FRAME
     entry = ArmatureRecord(name, name, [float(first), float(first + clip.frame_count - 1)])
     record.armatures.append(entry)
-    chains = list(options.chains if options.chains is not None else refine_bvh.detected_chains(clip))
+    rig = import_rig(clip)
+    chains = list(options.chains if options.chains is not None else refine_bvh.detected_chains(clip, rig))
     if not chains:
         entry.skipped = steps.NO_CHAINS
         raise FileError(f'no armature could be refined ("{name}": {entry.skipped})')
     entry.chains = chains
     try:
         result = refine_bvh.refine_bvh(
-            clip, options.settings, chains=options.chains, detect_only=options.detect_only, name=name
+            clip, options.settings, chains=options.chains, detect_only=options.detect_only, name=name, rig=rig
         )
     except (refine_bvh.RefineError, core_bvh.BVHError) as exc:
         raise FileError(f'"{name}": {exc}') from None
