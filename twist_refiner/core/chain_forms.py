@@ -52,7 +52,7 @@ def choose_forms(
     for hinge in (c for c in candidates if c.middle):
         if hinge not in geometries or any(b not in rotations for b in hinge.bones):
             continue
-        problem = engine.hinge_problem(hinge, geometries[hinge], dict(rotations), anywhere=True)
+        problem = engine.hinge_problem(hinge, geometries[hinge], rotations, anywhere=True)
         if problem:
             direct = [c.label for c in candidates if stands_for(hinge, c)] or [hinge.parent]
             notes.append(f"{', '.join(direct)}: direct, {problem}")

@@ -10,7 +10,7 @@ Nothing here knows about Blender or file formats.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
@@ -893,7 +893,9 @@ HINGE_TWIST = np.radians(1.0)
 median for a chain set by hand, on every sample for the automatic choice (`chain_forms`)."""
 
 
-def hinge_problem(chain: Chain, geometry: ChainGeometry, rotations: dict[str, np.ndarray], *, anywhere=False) -> str:
+def hinge_problem(
+    chain: Chain, geometry: ChainGeometry, rotations: Mapping[str, np.ndarray], *, anywhere: bool = False
+) -> str:
     """Why `chain`'s middle bones are not hinges in these rotations, or "" when they are (or it has none).
 
     A middle bone that twists about the chain axis can take the counter-twist itself, and
