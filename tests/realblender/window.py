@@ -346,6 +346,19 @@ class WindowSession:
         return dest
 
 
+CURVES = """
+import bpy
+def curves(ob):
+    ad = ob.animation_data
+    if bpy.app.version < (4, 4, 0):
+        return ad.action.fcurves
+    from bpy_extras import anim_utils
+    return anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot).fcurves
+"""
+"""Code for `WindowSession.call`: `curves(ob)`, the F-curves of an object's action (4.4 moved them
+into the slot's channel bag)."""
+
+
 @contextlib.contextmanager
 def installed_window(blender: Blender, work: Path, artifacts: Path, prefix: str, clip: Path) -> Iterator[WindowSession]:
     """A windowed `blender` with this checkout's zip installed in a fresh user folder under `work`,

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from tests.realblender.binaries import Blender, blenders, require
-from tests.realblender.window import WindowSession, installed_window
+from tests.realblender.window import CURVES, WindowSession, installed_window
 from twist_refiner.core import bvh as B
 from twist_refiner.core import sample
 
@@ -39,21 +39,17 @@ result = None
 """
 
 # Rotation keys of an armature's action, per curve: {"pose.bones[...].rotation_quaternion 0": [...]}.
-KEYS = """
-import bpy
+KEYS = (
+    CURVES
+    + """
 import numpy as np
-def curves(ob):
-    ad = ob.animation_data
-    if bpy.app.version < (4, 4, 0):
-        return ad.action.fcurves
-    from bpy_extras import anim_utils
-    return anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot).fcurves
 result = {}
 for fc in curves(bpy.data.objects[NAME]):
     co = np.empty(2 * len(fc.keyframe_points), dtype=np.float64)
     fc.keyframe_points.foreach_get("co", co)
     result[f"{fc.data_path} {fc.array_index}"] = co[1::2].tolist()
 """
+)
 
 RESULTS = """
 import bpy

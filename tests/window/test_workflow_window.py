@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from tests.realblender.binaries import Blender, blenders, require
-from tests.realblender.window import WindowSession, installed_window
+from tests.realblender.window import CURVES, WindowSession, installed_window
 from twist_refiner.core import bvh as B
 from twist_refiner.core import engine
 from twist_refiner.core.chains import Chain
@@ -60,17 +60,13 @@ result = {"advice": res.advice, "summary": res.summary, "active_index": res.acti
 """
 
 # The largest twist (degrees) of each error's parent against the clean clip over its frames.
-ERRORS = """
-import bpy, numpy as np
+ERRORS = (
+    CURVES
+    + """
+import numpy as np
 from mathutils import Euler
 ob = bpy.data.objects[NAME]
 clean = CLEAN
-def curves(ob):
-    ad = ob.animation_data
-    if bpy.app.version < (4, 4, 0):
-        return ad.action.fcurves
-    from bpy_extras import anim_utils
-    return anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot).fcurves
 result = {}
 for bone, first, last in SPANS:
     pb = ob.pose.bones[bone]
@@ -82,6 +78,7 @@ for bone, first, last in SPANS:
         worst = max(worst, np.degrees(e.to_quaternion().rotation_difference(c.to_quaternion()).angle))
     result[bone] = worst
 """
+)
 
 VIEW_X = """
 import bpy
