@@ -390,3 +390,19 @@ def test_a_two_frame_counter_rotation_at_30_fps_is_found_and_removed(seed):
     assert metrics.error_degrees(result.parent, parent).max() < 4.0
     kept = Q.angle_between(child_global(result.parent, result.child), child_global(bad_p, bad_c))
     assert np.degrees(kept).max() < 1e-6
+
+
+def test_a_small_error_is_paired_across_a_smaller_unreturned_twist_inside_it():
+    # An 18° error with a natural 8° counter-twist inside it that never returns: the error's
+    # onset and return must pair without the smaller jump, which is left flagged on its own.
+    parent, child = limb_motion(4.0, 120.0, seed=5)
+    natural = np.zeros(len(parent))
+    natural[170:] = np.radians(8.0)
+    clip_p, clip_c = engine.add_twist(parent, child, GEOMETRY, natural)
+    error = np.zeros(len(parent))
+    error[160:180] = np.radians(18.0)
+    bad_p, bad_c = engine.add_twist(clip_p, clip_c, GEOMETRY, error)
+    result = refine(bad_p, bad_c)
+    assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(160, 179)]
+    assert [(iv.first, iv.held) for iv in result.intervals if not iv.corrected] == [(170, "unreturned")]
+    assert metrics.error_degrees(result.parent, clip_p).max() < 0.5

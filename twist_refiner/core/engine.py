@@ -321,8 +321,11 @@ LOCAL_WINDOW = 0.1
 """Seconds on each side of a jump over which its local noise is measured (at least 8 steps, so
 that at low frame rates a short error's own onset and return do not make up its neighbourhood)."""
 
-PAIRING_PASSES = (np.radians(60.0), np.radians(20.0), 0.0)
-"""Smallest jump (radians) each pairing pass takes, largest first (`_paired_groups`)."""
+PAIRING_PASSES = (np.radians(60.0), np.radians(20.0), np.radians(10.0), 0.0)
+"""Smallest jump (radians) each pairing pass takes, largest first (`_paired_groups`). A pass leaves
+out the jumps below its smallest, so a natural jump inside an error does not spoil the error's
+return; rungs a factor of 2-3 apart let an error of 10-20° pair without the natural jumps of a
+few degrees around it, which would otherwise exceed its closing allowance (CLOSE_SHARE)."""
 
 CLOSE_SHARE = 0.25
 """A jump that brings the offset back to within this share of its level closes the interval."""
