@@ -37,9 +37,18 @@ def blender_path(import_bvh, path, mode: str, settings: engine.RefineSettings):
     before = {n: action_data.read_bone(channels, obj.pose.bones[n], None).quaternions() for n in names}
     summary = refine.refine_object(obj, scene=bpy.context.scene, settings=settings, frame_range="ACTION")
     rests = {n: B.rest_rotations(np.array(obj.data.bones[n].matrix_local, dtype=float)[:3, :3]) for n in names}
-    for name in summary.bones_changed:
-        after = action_data.read_bone(channels, obj.pose.bones[name], None).quaternions()
-        B.apply_pose_change(clip, clip.index(name), rests[name], before[name], after)
+    B.apply_pose_changes(
+        clip,
+        [
+            B.PoseChange(
+                clip.index(n),
+                rests[n],
+                before[n],
+                action_data.read_bone(channels, obj.pose.bones[n], None).quaternions(),
+            )
+            for n in summary.bones_changed
+        ],
+    )
     # What the import kept of each file rotation (in the file's frames, whatever the rest frame).
     keyed = {n: B.local_from_pose(rests[n], before[n]) for n in names}
     return summary.chains, summary, clip, keyed
@@ -124,7 +133,7 @@ def test_rest_frames_and_pose_rotations_are_the_importers(import_bvh, cmu_clip, 
                 if keys is None:
                     continue
                 assert keys.mode == (clip.rotation_order(i)[::-1] if mode == "NATIVE" else "QUATERNION")
-                pose = bvh_import.pose_rotations(clip, rig, i)
+                pose = bvh_import.pose_rotations(clip, rig, [i])[0]
                 assert np.degrees(Q.angle_between(pose, keys.quaternions())).max() < TOLERANCE, name
             bpy.data.objects.remove(obj)
 

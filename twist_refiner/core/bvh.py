@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import itertools
 import re
-from collections.abc import Iterable
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -88,8 +90,16 @@ class BVH:
 
     def local_rotations(self, index: int) -> np.ndarray:
         """(frames, 4) quaternions of the joint's local rotation (BVH has no rest rotation)."""
-        angles = np.radians(self.motion[:, self.rotation_columns(index)])
-        return Q.from_euler(angles, self.rotation_order(index))
+        return self.local_rotations_of([index])[0]
+
+    def local_rotations_of(self, indices: Sequence[int]) -> np.ndarray:
+        """(joints, frames, 4): `local_rotations` of several joints, one conversion per rotation order
+        (a conversion per joint costs numpy's per-call overhead many times over on short clips)."""
+        out = np.empty((len(indices), self.frame_count, 4))
+        for order, rows in _by_order(self, indices).items():
+            columns = [self.rotation_columns(indices[k]) for k in rows]
+            out[rows] = np.moveaxis(Q.from_euler(np.radians(self.motion[:, columns]), order), 1, 0)
+        return out
 
     def set_local_rotations(self, index: int, rotations: np.ndarray) -> None:
         """Write (frames, 4) quaternions back as the joint's Euler channels, continuous with the old values."""
@@ -540,20 +550,45 @@ def pose_from_local(rest: np.ndarray, local: np.ndarray) -> np.ndarray:
     return Q.multiply(Q.multiply(Q.conjugate(rest), local), rest)
 
 
-def apply_pose_change(bvh: BVH, index: int, rest: np.ndarray, old_pose: np.ndarray, new_pose: np.ndarray) -> None:
-    """Rewrite joint `index`'s rotation channels for a change of its pose-bone rotations.
+class PoseChange(NamedTuple):
+    """A change of joint `index`'s pose-bone rotations (frames, 4), its bone's rest rotation `rest`."""
+
+    index: int
+    rest: np.ndarray
+    old: np.ndarray
+    new: np.ndarray
+
+
+def _by_order(bvh: BVH, indices: Sequence[int]) -> dict[str, list[int]]:
+    """Positions in `indices` grouped by their joint's rotation order."""
+    groups: dict[str, list[int]] = defaultdict(list)
+    for k, index in enumerate(indices):
+        groups[bvh.rotation_order(index)].append(k)
+    return groups
+
+
+def apply_pose_changes(bvh: BVH, changes: Sequence[PoseChange]) -> None:
+    """Rewrite each changed joint's rotation channels for the change of its pose-bone rotations.
 
     The importer sets pose = R_rest⁻¹ · R_bvh · R_rest, so the file's new rotation is
     (R_rest · Δ · R_rest⁻¹) · R_bvh with Δ = pose_new · pose_old⁻¹. Only the frames whose pose
-    changed are converted: the others keep their values bit for bit (and cost nothing).
+    changed are converted, those of every joint with one rotation order at once: the other
+    frames keep their values bit for bit (and cost nothing).
     """
-    old_pose, new_pose = np.asarray(old_pose, dtype=float), np.asarray(new_pose, dtype=float)
-    rows = np.flatnonzero((new_pose != old_pose).any(axis=1))
-    if not rows.size:
-        return
-    cols = bvh.rotation_columns(index)
-    order = bvh.rotation_order(index)
-    old = np.radians(bvh.motion[np.ix_(rows, cols)])
-    delta = Q.multiply(new_pose[rows], Q.conjugate(old_pose[rows]))
-    rotations = Q.multiply(local_from_pose(rest, delta), Q.from_euler(old, order))
-    bvh.motion[np.ix_(rows, cols)] = np.degrees(Q.to_euler(rotations, order, reference=old))
+    for order, members in _by_order(bvh, [c.index for c in changes]).items():
+        group = [
+            changes[k]._replace(old=np.asarray(changes[k].old, float), new=np.asarray(changes[k].new, float))
+            for k in members
+        ]
+        rows = [np.flatnonzero((c.new != c.old).any(axis=1)) for c in group]
+        if not any(r.size for r in rows):
+            continue
+        pairs = list(zip(group, rows, strict=True))
+        frames = np.concatenate(rows)[:, None]
+        columns = np.concatenate([np.tile(bvh.rotation_columns(c.index), (r.size, 1)) for c, r in pairs])
+        rests = np.concatenate([np.tile(np.asarray(c.rest, dtype=float), (r.size, 1)) for c, r in pairs])
+        before = np.radians(bvh.motion[frames, columns])
+        new = np.concatenate([c.new[r] for c, r in pairs])
+        delta = Q.multiply(new, Q.conjugate(np.concatenate([c.old[r] for c, r in pairs])))
+        rotations = Q.multiply(local_from_pose(rests, delta), Q.from_euler(before, order))
+        bvh.motion[frames, columns] = np.degrees(Q.to_euler(rotations, order, reference=before))

@@ -17,6 +17,7 @@ such a bone's own rest frame differs, and the kinematic estimator does not depen
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -124,10 +125,10 @@ def import_rig(clip: B.BVH) -> ImportedRig:
     )
 
 
-def pose_rotations(clip: B.BVH, rig: ImportedRig, index: int) -> np.ndarray:
-    """(frames, 4) pose-bone rotations of joint `index`, as the importer keys them.
+def pose_rotations(clip: B.BVH, rig: ImportedRig, indices: Sequence[int]) -> np.ndarray:
+    """(joints, frames, 4) pose-bone rotations of the joints `indices`, as the importer keys them.
 
     The importer writes Euler keys in the file's channel order (NATIVE) or quaternion
-    keys; both are this rotation. Raises BVHError unless the joint has three rotation channels.
+    keys; both are this rotation. Raises BVHError unless each joint has three rotation channels.
     """
-    return B.pose_from_local(rig.rest[index], clip.local_rotations(index))
+    return B.pose_from_local(rig.rest[list(indices)][:, None], clip.local_rotations_of(indices))

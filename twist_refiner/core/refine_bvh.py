@@ -251,20 +251,21 @@ def refine_bvh(
     detect_only: bool = False,
     name: str = "clip",
     rig: ImportedRig | None = None,
+    candidates: list[Chain] | None = None,
 ) -> BVHRefinement:
     """Detect (and unless `detect_only`, remove) twist errors in `clip`; `clip` itself is not changed.
 
     settings: None for the defaults. chains: None for automatic detection, each limb with a
     hinge taking the form this clip's rotations support (`chain_forms`). name: what the
-    messages call the armature (the importer names it after the file). rig: `import_rig(clip)`, if
-    the caller has made it already. Raises RefineError (or
+    messages call the armature (the importer names it after the file). rig: `import_rig(clip)` and
+    candidates: `detected_chains(clip, rig)`, if the caller has made them already. Raises RefineError (or
     bvh.BVHError for a joint without three rotation channels) with a message for the user.
     """
     t0 = time.perf_counter()
     settings = settings or engine.RefineSettings()
     rig = rig or import_rig(clip)
     automatic = chains is None
-    chains = list(detected_chains(clip, rig) if automatic else chains)
+    chains = list(chains if not automatic else candidates if candidates is not None else detected_chains(clip, rig))
     if not chains:
         raise RefineError(f'No joint chains found on "{name}"; give the chains')
     warnings: list[str] = []
@@ -274,7 +275,7 @@ def refine_bvh(
             f"The chain bones have {clip.frame_count} keyed frame(s) in the action; refining needs at least 3"
         )
     bones = list(dict.fromkeys(n for c in used for n in c.bones))
-    rotations = {n: pose_rotations(clip, rig, rig.index(n)) for n in bones}
+    rotations = dict(zip(bones, pose_rotations(clip, rig, [rig.index(n) for n in bones]), strict=True))
     if automatic:
         used = choose_forms(used, geometries, rotations).chains
     fps = clip.fps
@@ -299,10 +300,10 @@ def refine_bvh(
     columns: list[int] = []
     if not detect_only:
         out = B.BVH(clip.joints, clip.frame_time, clip.motion.copy(), clip.source)
-        for bone in changed:
-            i = rig.index(bone)
-            B.apply_pose_change(out, i, rig.rest[i], rotations[bone], current[bone])
-            columns += out.rotation_columns(i)
+        B.apply_pose_changes(
+            out, [B.PoseChange(rig.index(b), rig.rest[rig.index(b)], rotations[b], current[b]) for b in changed]
+        )
+        columns = [c for b in changed for c in out.rotation_columns(rig.index(b))]
     flat = [iv for ivs in intervals.values() for iv in ivs]
     message, _largest = summary_message(flat, used, changed, time.perf_counter() - t0, detect_only)
     return BVHRefinement(used, intervals, changed, message, out, columns, clip, warnings)

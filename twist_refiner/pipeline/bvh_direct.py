@@ -62,7 +62,13 @@ def refine_file(item: Item, options: Options, record: FileRecord) -> None:
     entry.chains = chains
     try:
         result = refine_bvh.refine_bvh(
-            clip, options.settings, chains=options.chains, detect_only=options.detect_only, name=name, rig=rig
+            clip,
+            options.settings,
+            chains=options.chains,
+            detect_only=options.detect_only,
+            name=name,
+            rig=rig,
+            candidates=chains,
         )
     except (refine_bvh.RefineError, core_bvh.BVHError) as exc:
         raise FileError(f'"{name}": {exc}') from None

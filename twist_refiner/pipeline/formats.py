@@ -192,9 +192,10 @@ def _write_blend(tmp: Path) -> None:
 
 def refined_bvh_text(obj, clip: core_bvh.BVH, before: dict[str, action_data.BoneKeys], changed: list[str]) -> str:
     """The input's text with the changed joints' rotation channels recomputed from the
-    change refine made to their pose rotations (`core.bvh.apply_pose_change`)."""
+    change refine made to their pose rotations (`core.bvh.apply_pose_changes`)."""
     after = read_rotations(obj, changed)
     columns: list[int] = []
+    changes = []
     for name in changed:
         i = clip.index(name)
         old, new = before[name], after[name]
@@ -205,6 +206,7 @@ def refined_bvh_text(obj, clip: core_bvh.BVH, before: dict[str, action_data.Bone
         except core_bvh.BVHError as exc:
             raise FileError(str(exc)) from None
         rest = core_bvh.rest_rotations(np.array(obj.data.bones[name].matrix_local, dtype=float)[:3, :3])
-        core_bvh.apply_pose_change(clip, i, rest, old.quaternions(), new.quaternions())
+        changes.append(core_bvh.PoseChange(i, rest, old.quaternions(), new.quaternions()))
         columns += cols
+    core_bvh.apply_pose_changes(clip, changes)
     return core_bvh.dumps(clip, columns)
