@@ -17,8 +17,10 @@ such a bone's own rest frame differs, and the kinematic estimator does not depen
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -37,7 +39,12 @@ _CRITICAL_THRESHOLD = 2.5e-4
 
 @dataclass(frozen=True)
 class ImportedRig:
-    """The bones the importer makes, in Blender's axes, in the file's joint order."""
+    """The bones the importer makes, in Blender's axes, in the file's joint order.
+
+    Shared by every clip with the same hierarchy (`import_rig`): its arrays are read-only, and
+    `derived` keeps what callers compute from the rig alone (its chains, their geometry) so
+    that the next clip of the same skeleton reuses it.
+    """
 
     names: list[str]  # bone names as Blender gives them
     parents: np.ndarray  # (J,) index of each bone's parent, -1 for a root
@@ -45,6 +52,7 @@ class ImportedRig:
     tails: np.ndarray  # (J, 3) tail_local
     matrices: np.ndarray  # (J, 3, 3) rotation part of matrix_local
     rest: np.ndarray  # (J, 4) rest rotations in BVH axes (bvh.rest_rotations of the matrices), made once
+    derived: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def bone_records(self) -> list[BoneRecord]:
         """(name, parent name, head) per bone, as `chains.detect_chains` takes them."""
@@ -107,22 +115,50 @@ def bone_rotations(directions: np.ndarray) -> np.ndarray:
     return m
 
 
+RIGS_KEPT = 8
+"""Rigs `import_rig` keeps for reuse: a library holds few skeletons, each shared by many clips."""
+
+_rigs: OrderedDict[tuple, ImportedRig] = OrderedDict()
+
+
+def _hierarchy(clip: B.BVH) -> tuple:
+    """What the importer's armature depends on: every joint's name, parent, offset, channels and End Site."""
+    return tuple(
+        (j.name, j.parent, j.offset.tobytes(), tuple(j.channels), None if j.end_site is None else j.end_site.tobytes())
+        for j in clip.joints
+    )
+
+
 def import_rig(clip: B.BVH) -> ImportedRig:
-    """The armature Blender's importer would make from `clip` (default axes, scale 1)."""
+    """The armature Blender's importer would make from `clip` (default axes, scale 1), made once
+    for each of the last RIGS_KEPT hierarchies seen and shared by their clips."""
+    key = _hierarchy(clip)
+    rig = _rigs.get(key)
+    if rig is None:
+        rig = _rigs[key] = _made_rig(clip)
+        if len(_rigs) > RIGS_KEPT:
+            _rigs.popitem(last=False)
+    _rigs.move_to_end(key)
+    return rig
+
+
+def _made_rig(clip: B.BVH) -> ImportedRig:
     heads = B.rest_heads(clip)
     tails = rest_tails(clip, heads)
     vectors = tails - heads
     rotations = bone_rotations(vectors / np.linalg.norm(vectors, axis=-1, keepdims=True))
     to_blender = B.BLENDER_FROM_BVH
     matrices = to_blender @ rotations
-    return ImportedRig(
-        bone_names(clip),
+    arrays = (
         np.array([j.parent for j in clip.joints], dtype=int),
         heads @ to_blender.T,
         tails @ to_blender.T,
         matrices,
         B.rest_rotations(matrices),
     )
+    for array in arrays:
+        array.flags.writeable = False
+    return ImportedRig(bone_names(clip), *arrays)
 
 
 def pose_rotations(clip: B.BVH, rig: ImportedRig, indices: Sequence[int]) -> np.ndarray:

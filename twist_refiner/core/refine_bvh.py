@@ -4,7 +4,7 @@
 `refine_bvh` builds the armature Blender's importer would make (`bvh_import`), runs
 `engine.refine_chains` on the chain bones' pose rotations exactly as `refine.refine_object`
 does on the imported action, and maps the corrected rotations back into the file's own text
-(`bvh.apply_pose_change`, then `bvh.dumps`, which rewrites only the changed values). Frames are
+(`bvh.apply_pose_changes`, then `bvh.dumps`, which rewrites only the changed values). Frames are
 numbered from 1, where Blender's importer puts the file's first frame, so the intervals read
 the same on both paths. The checks and messages are the ones `refine_object` gives.
 """
@@ -119,7 +119,10 @@ def _left_alone(intervals: list[FrameInterval], detect_only: bool) -> str:
 def detected_chains(clip: B.BVH, rig: ImportedRig | None = None) -> list[Chain]:
     """The chains automatic detection allows on the armature the importer would make: both forms
     of each limb with a hinge, in processing order; `refine_bvh` keeps the one the data support."""
-    return detect_chains((rig or import_rig(clip)).bone_records()).with_hinges()
+    rig = rig or import_rig(clip)
+    if "candidates" not in rig.derived:
+        rig.derived["candidates"] = detect_chains(rig.bone_records()).with_hinges()
+    return list(rig.derived["candidates"])
 
 
 def _between(rig: ImportedRig, parent: int, child: int) -> list[int] | None:
@@ -137,7 +140,14 @@ def _skip(chain: Chain, reason: str) -> str:
 
 
 def _geometry(rig: ImportedRig, chain: Chain) -> engine.ChainGeometry:
-    """The chain's rest geometry; ValueError with the reason when its bones cannot give one."""
+    """The chain's rest geometry, made once per rig; ValueError with the reason when its bones cannot give one."""
+    made = rig.derived.setdefault("geometries", {})
+    if chain not in made:
+        made[chain] = _made_geometry(rig, chain)
+    return made[chain]
+
+
+def _made_geometry(rig: ImportedRig, chain: Chain) -> engine.ChainGeometry:
     missing = [n for n in (chain.parent, chain.child, chain.grandchild) if n and n not in rig.names]
     if missing:
         raise ValueError("the armature has no bone named " + ", ".join(f'"{n}"' for n in missing))
