@@ -142,3 +142,22 @@ def test_intervals_too_long_are_told_the_files_own_rate_not_a_scenes():
     assert "Longest Interval (0.05 s = 6 frames at 120 fps)" in advice[0]
     assert "120 fps is the file's own frame rate" in advice[0] and "--max-interval" in advice[0]
     assert "Output Properties" not in advice[0] and "would be" not in advice[0]
+
+
+def test_clips_of_one_skeleton_share_its_rig_and_another_skeleton_gets_its_own():
+    _, first, _ = twisted_walk(seed=0)
+    _, second, _ = twisted_walk(seed=1)  # the same skeleton, other motion and errors
+    rig = bvh_import.import_rig(first)
+    assert bvh_import.import_rig(second) is rig
+    with pytest.raises(ValueError):
+        rig.heads[0, 0] = 1.0  # shared by the clips: read-only
+    longer = B.parse(B.dumps(second))
+    longer.joints[2].offset = longer.joints[2].offset * 1.5
+    other = bvh_import.import_rig(longer)
+    assert other is not rig and not np.allclose(other.heads, rig.heads)
+    # A clip refined after another of its skeleton gives what it gives on its own rig.
+    reused = refine_bvh.refine_bvh(second)
+    bvh_import._rigs.clear()
+    fresh = refine_bvh.refine_bvh(second)
+    assert reused.text == fresh.text and reused.intervals == fresh.intervals
+    assert bvh_import.import_rig(second) is not rig

@@ -259,7 +259,7 @@ def paper_changes(parent: np.ndarray, child: np.ndarray, geometry: ChainGeometry
     in_parent = Q.multiply(geometry.child_rest, child)
     v = Q.rotate(in_parent, geometry.grandchild_dir)
     e1 = Q.perpendicular(a)
-    e2 = np.cross(a, e1)
+    e2 = Q.cross(a, e1)
     v_perp = v - (v @ a)[:, None] * a
     psi = np.arctan2(v_perp @ e2, v_perp @ e1)
     return Q.wrap(np.diff(theta_p)), Q.wrap(np.diff(psi))
@@ -992,9 +992,10 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
     skipped = {chain: hinge_problem(chain, geoms[chain], current) for chain in chains}
     active = [chain for chain in chains if not skipped[chain]]
 
+    tracks = [_track(current, c, geoms[c]) for c in active]
     signals = batch = None
     if limits.estimator == "kinematic" and active and samples >= 3:
-        signals, batch = _block_jumps([_track(current, c, geoms[c]) for c in active], limits)
+        signals, batch = _block_jumps(tracks, limits)
     index = {chain: k for k, chain in enumerate(active)}
 
     moved: dict[str, np.ndarray] = {}  # bone -> frames an earlier chain's correction changed
@@ -1005,11 +1006,12 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
                 current[chain.parent], current[chain.child], np.zeros(samples), [], skipped[chain]
             )
             continue
-        track = _track(current, chain, geoms[chain])
+        k = index[chain]
+        hit = [moved[b] for b in chain.bones if b in moved]
+        # An earlier chain's correction changed this one's bones: its input is read again.
+        track = _track(current, chain, geoms[chain]) if hit else tracks[k]
         jumps = None
         if batch is not None:
-            k = index[chain]
-            hit = [moved[b] for b in chain.bones if b in moved]
             jumps = _patched_jumps(signals[k], track, np.logical_or.reduce(hit), limits) if hit else batch[k]
         result = _refine(track, limits, None if keep is None else keep.get(chain, []), jumps)
         changed = result.offset != 0.0

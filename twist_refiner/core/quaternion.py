@@ -67,8 +67,15 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, dtype=float)
     w = q[..., :1]
     u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * cross(u, v)
+    return v + w * t + cross(u, t)
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross of (..., 3) vectors, the same values without its per-call cost (about 20 µs a call)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
 
 
 def half_angle_cos_sin(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -205,11 +212,11 @@ def shortest_arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """
     a = normalize_vector(a)
     b = normalize_vector(b)
-    cross = np.cross(a, b)
-    sin = np.linalg.norm(cross, axis=-1)
+    normal = cross(a, b)
+    sin = np.linalg.norm(normal, axis=-1)
     phi = np.arctan2(sin, np.sum(a * b, axis=-1))
     degenerate = sin < 1e-14
-    axis = np.divide(cross, sin[..., None], out=np.zeros_like(cross), where=~degenerate[..., None])
+    axis = np.divide(normal, sin[..., None], out=np.zeros_like(normal), where=~degenerate[..., None])
     if np.any(degenerate):
         axis = np.where(degenerate[..., None], perpendicular(a), axis)
     return from_axis_angle(axis, phi)
@@ -219,7 +226,7 @@ def perpendicular(a: np.ndarray) -> np.ndarray:
     """A unit vector perpendicular to each unit vector a (deterministic choice)."""
     a = np.asarray(a, dtype=float)
     helper = np.where((np.abs(a[..., 0]) < 0.9)[..., None], np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
-    return normalize_vector(np.cross(a, helper))
+    return normalize_vector(cross(a, helper))
 
 
 def wrap(angle: np.ndarray) -> np.ndarray:
