@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -239,3 +240,21 @@ def test_files_of_a_worker_that_dies_are_reported_failed(tmp_path):
     assert all(r.status == "error" for r in records)
     assert all(r.error.startswith("the worker process ended (exit code 3)") for r in records)
     assert all(r.error.endswith(": cannot start") for r in records)
+
+
+def test_a_workers_records_are_taken_once_each_as_its_lines_are_completed(tmp_path):
+    """The parent reads a worker's partial report from where it stopped: a half-written line waits
+    for its end, and no record is taken twice however often the parent looks."""
+    partial = tmp_path / "partial0.jsonl"
+    line = [json.dumps({"index": i, "record": _record().to_json()}) + "\n" for i in range(3)]
+    worker = pool._Worker(subprocess.Popen([sys.executable, "-c", "pass"]), [0, 1, 2], partial, tmp_path / "log")
+    worker.proc.wait()
+    records, seen = [None] * 3, []
+    partial.write_text(line[0] + line[1][:10])
+    worker.take_finished(records, lambda i, r: seen.append(i))
+    worker.take_finished(records, lambda i, r: seen.append(i))
+    assert seen == [0] and worker.read == 1
+    with open(partial, "a") as f:
+        f.write(line[1][10:] + line[2])
+    worker.take_finished(records, lambda i, r: seen.append(i))
+    assert seen == [0, 1, 2] and worker.read == 3 and all(r is not None for r in records)

@@ -35,6 +35,9 @@ EXIT_GRACE = 20.0
 PARENT_POLL = 0.5
 """Seconds between a worker's checks that its parent is still there."""
 
+WORKER_POLL = 0.05
+"""Seconds between the parent's looks at its workers: a short run is not kept waiting for the last look."""
+
 Emit = Callable[[int, FileRecord], None]
 """`emit(index, record)`: called in the parent as each file finishes."""
 
@@ -58,6 +61,7 @@ class _Worker:
     partial: Path  # JSON lines: {"index": i, "record": {...}} per finished file
     log: Path
     read: int = 0  # lines of `partial` already taken
+    offset: int = 0  # bytes of `partial` already taken
     since: float = field(default_factory=time.monotonic)  # start, or the last record taken
     timed_out: bool = False
 
@@ -74,19 +78,24 @@ class _Worker:
             self.proc.kill()
 
     def take_finished(self, records: list[FileRecord | None], emit: Emit) -> None:
-        """Take the records written since the last call."""
+        """Take the records written since the last call (read from where the last one stopped, so a
+        long run's poll does not read its whole partial report again)."""
         if not self.partial.exists():
             return
-        with open(self.partial, encoding="utf-8") as f:
-            lines = f.read().split("\n")[:-1]  # a last line without its newline is still being written
-        if len(lines) > self.read:
-            self.since = time.monotonic()
-        for line in lines[self.read :]:
+        with open(self.partial, "rb") as f:
+            f.seek(self.offset)
+            new = f.read()
+        end = new.rfind(b"\n") + 1  # a last line without its newline is still being written
+        if not end:
+            return
+        self.offset += end
+        self.since = time.monotonic()
+        for line in new[:end].decode("utf-8").split("\n")[:-1]:
             entry = json.loads(line)
             index, record = entry["index"], FileRecord.from_json(entry["record"])
             records[index] = record
             emit(index, record)
-        self.read = len(lines)
+            self.read += 1
 
     def death_note(self) -> str:
         """Why the files this worker did not finish failed: its exit code and last log line."""
@@ -139,7 +148,7 @@ def run_parallel(
                 for w in batch:
                     w.take_finished(records, emit)
                     w.watch(timeout)
-                time.sleep(0.2)
+                time.sleep(WORKER_POLL)
             todo = [rest for w in batch if (rest := _settle(w, items, records, emit, timeout))]
         return records
     except KeyboardInterrupt:
