@@ -406,3 +406,17 @@ def test_a_small_error_is_paired_across_a_smaller_unreturned_twist_inside_it():
     assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(160, 179)]
     assert [(iv.first, iv.held) for iv in result.intervals if not iv.corrected] == [(170, "unreturned")]
     assert metrics.error_degrees(result.parent, clip_p).max() < 0.5
+
+
+@pytest.mark.parametrize("fps", [30.0, 120.0])
+def test_an_error_just_after_the_tpose_frame_is_found_and_removed(fps):
+    # The jump from the T-pose frame to the first captured one is far larger than the chain's
+    # noise; it must count once, not once per missing neighbour, in the noise around an error
+    # that starts right after it.
+    parent, child = limb_motion(3.0, fps, seed=0)
+    parent[0] = Q.from_axis_angle(AXIS, np.radians(-100.0))  # the arm's roll and the elbow far
+    child[0] = Q.from_axis_angle(AXIS, np.radians(60.0))  # from the first captured frame
+    bad_p, bad_c = inject(parent, child, [(2, 6, -40.0)])
+    result = refine(bad_p, bad_c, fps=fps)
+    assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(2, 6)]
+    assert metrics.error_degrees(result.parent, parent)[1:].max() < 1.0

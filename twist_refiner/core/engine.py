@@ -439,7 +439,12 @@ def _stands_out(
     if not rows.size:
         return np.zeros(0, dtype=bool)
     offsets = np.concatenate((np.arange(-window, 0), np.arange(1, window + 1)))
-    around = np.clip(cols[:, None] + offsets, 0, jump.shape[1] - 1)
+    # Near a clip's end the window slides inward rather than repeating the end step (often
+    # the jump from a T-pose frame) in place of every missing neighbour.
+    last, span = jump.shape[1] - 1, 2 * window + 1
+    around = cols[:, None] + offsets
+    around = np.where(around < 0, around + span, np.where(around > last, around - span, around))
+    around = np.clip(around, 0, last)
     local = 1.4826 * np.median(reading[rows[:, None], around], axis=1)
     burst = local > BURST * noise[rows]
     return ~burst | (np.abs(jump[rows, cols]) > LOCAL_FACTOR * local)
