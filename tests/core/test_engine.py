@@ -420,3 +420,21 @@ def test_an_error_just_after_the_tpose_frame_is_found_and_removed(fps):
     result = refine(bad_p, bad_c, fps=fps)
     assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(2, 6)]
     assert metrics.error_degrees(result.parent, parent)[1:].max() < 1.0
+
+
+def test_of_two_pairings_that_close_alike_the_shorter_is_corrected():
+    # A natural -30° counter-twist that never returns, 1.5 s before a 27° error whose return
+    # coincides with a natural 3° step: the error's onset closes the earlier jump about as well
+    # as its own return does, and the error's own, much shorter pairing must win.
+    parent, child = limb_motion(4.0, 120.0, seed=1)
+    natural = np.zeros(len(parent))
+    natural[20:] += np.radians(-30.0)
+    natural[230:] += np.radians(3.0)
+    clip_p, clip_c = engine.add_twist(parent, child, GEOMETRY, natural)
+    error = np.zeros(len(parent))
+    error[200:230] = np.radians(27.0)
+    bad_p, bad_c = engine.add_twist(clip_p, clip_c, GEOMETRY, error)
+    result = refine(bad_p, bad_c)
+    assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(200, 229)]
+    assert [(iv.first, iv.held) for iv in result.intervals if not iv.corrected] == [(20, "unreturned")]
+    assert metrics.error_degrees(result.parent, clip_p).max() < 2.0

@@ -529,7 +529,11 @@ def _pair_jumps(steps, sizes, tolerance: float, max_len: int) -> list[Run]:
     back to within max(tolerance, CLOSE_SHARE x the level before the last jump) of zero
     within `max_len` samples. Runs are chosen by dynamic programming to maximise the
     twist explained: a run counts with the sizes of its onset and its return, weighted
-    from 1 (exact return) down to 0.5 (at the limit) by how well it closes. Jumps between
+    from 1 (exact return) down to 0.5 (at the limit) by how well it closes, and again from
+    1 down to 0.5 (at `max_len`) by how long it lasts: the longer the span, the more
+    chances a natural jump has to cancel the onset by chance, so of two pairings that
+    close alike (an unreturned jump, an error's onset, its return) the shorter one is
+    likelier. Jumps between
     them count for nothing: they are natural motion or a nested error (a later pass of
     `_paired_groups` pairs those), and rewarding them would let a long run that sweeps up
     natural jumps beat the tight pair of an error's own onset and return. A jump whose
@@ -559,7 +563,8 @@ def _pair_jumps(steps, sizes, tolerance: float, max_len: int) -> list[Run]:
             if abs(closing) >= allowed or abs(before) < tolerance:
                 continue
             ends = abs(size_list[a]) + abs(level)
-            score = best[a] + ends * (1.0 - 0.5 * abs(closing) / allowed)
+            lasts = (step_list[last] - step_list[a]) / max_len
+            score = best[a] + ends * (1.0 - 0.5 * abs(closing) / allowed) * (1.0 - 0.5 * lasts)
             if score > best[i]:
                 best[i], choice[i] = score, (a, closing)
     runs = []
