@@ -452,13 +452,16 @@ def test_fuzz_any_command_line_is_a_request_or_a_usage_error(tmp_path_factory, w
 # --- The batch's worker watchdog (real worker processes, no Blender) ---------------------------
 
 WORKER = """
-import sys, time
+import os, sys, time
 sys.path.insert(0, {repo!r})
 from twist_refiner.pipeline import pool, report
 def process(item, options):
     if item.input.endswith("slow.bvh"):
         time.sleep(3600)  # an import that never returns
-    return report.FileRecord(item.input, item.format, status="ok")
+    if item.input.endswith("die.bvh"):
+        os._exit(5)  # Blender crashing on the file
+    time.sleep(0.05)
+    return report.FileRecord(item.input, item.format, status="ok", warnings=["worker"])
 status = pool.run_worker(sys.argv[-1], process)
 time.sleep({linger})  # Blender's module hanging in its teardown
 sys.exit(status)
@@ -491,3 +494,37 @@ def test_a_worker_that_hangs_after_its_last_file_is_killed(tmp_path, monkeypatch
     with time_limit(60):
         records = pool.run_parallel(items, options, 2, command, lambda i, r: None)
     assert [r.status for r in records] == ["ok", "ok"] and time.monotonic() - t0 < 30
+
+
+def test_a_workers_crash_costs_its_file_and_the_other_worker_takes_the_rest(tmp_path):
+    items = worker_items(tmp_path, ["a.bvh", "die.bvh", *(f"f{k}.bvh" for k in range(6))])
+    command = [sys.executable, "-c", WORKER.format(repo=str(REPO), linger=0), "--"]
+    options = arguments.validate(arguments.build_parser().parse_args(["a.bvh", "-o", str(tmp_path)])).options
+    emitted = []
+    with time_limit(60):
+        records = pool.run_parallel(items, options, 2, command, lambda i, r: emitted.append(i))
+    assert sorted(emitted) == list(range(len(items)))  # each file reported once
+    assert records[1].status == "error" and records[1].error.startswith("the worker process ended (exit code 5)")
+    assert all(r.status == "ok" for k, r in enumerate(records) if k != 1)
+
+
+def test_the_parent_takes_files_beside_its_worker_and_each_file_is_done_once(tmp_path):
+    """With the per-file job given (the BVH path, which cannot crash the parent), the parent works
+    on files while its worker starts; every file is processed by one of them, once."""
+    items = worker_items(tmp_path, [f"f{k}.bvh" for k in range(12)])
+    command = [sys.executable, "-c", WORKER.format(repo=str(REPO), linger=0), "--"]
+    options = arguments.validate(arguments.build_parser().parse_args(["a.bvh", "-o", str(tmp_path)])).options
+    done = []
+
+    def own(item, options):
+        done.append(item.input)
+        time.sleep(0.05)
+        return report.FileRecord(item.input, item.format, status="ok", warnings=["parent"])
+
+    emitted = []
+    with time_limit(60):
+        records = pool.run_parallel(items, options, 2, command, lambda i, r: emitted.append(i), own=own)
+    assert sorted(emitted) == list(range(len(items)))
+    takers = [r.warnings[0] for r in records]
+    assert takers.count("parent") == len(done) and len(set(done)) == len(done)
+    assert 0 < takers.count("parent") < len(items) and "worker" in takers

@@ -32,6 +32,9 @@ class Backend:
     blender: str | None  # the Blender version, for the report (None without Blender)
     worker_noun: str = "Blender processes"  # what --jobs starts, for --help
     finish: Callable[[], None] | None = None  # called as the run ends, on every path
+    # Whether the parent may take files of a parallel run itself: only where no file's job can
+    # crash it (a worker's crash costs its file; the parent's, the whole run).
+    parent_takes: Callable[[list[files.Item], Options], bool] = lambda items, options: True
 
 
 def _interrupt(signum, frame):
@@ -119,9 +122,9 @@ def _process_all(request: arguments.Request, items: list[files.Item], backend: B
 
             cluster.run_on_cluster(client, items, request.options, emit)
         elif jobs > 1 or request.timeout is not None:  # a time limit is kept from outside the worker
-            pool.run_parallel(
-                items, request.options, jobs, backend.worker_command(items, request.options), emit, request.timeout
-            )
+            own = backend.process if backend.parent_takes(items, request.options) else None
+            command = backend.worker_command(items, request.options)
+            pool.run_parallel(items, request.options, jobs, command, emit, request.timeout, own)
         else:
             for i, item in enumerate(items):
                 emit(i, backend.process(item, request.options))

@@ -1,9 +1,13 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Parallel runs: shares of the files in worker processes, each one a Blender of its own.
+"""Parallel runs: the files in worker processes, each one a Blender of its own.
 
 Without Blender: the parent is given the command that starts a worker, and a worker is given
-the per-file job. Workers append one JSON line per finished file to a partial report, so
-the parent can print progress as files finish and knows which files a dead worker left.
+the per-file job. Each worker walks its share of the files, then the others' from their ends,
+and takes a file by claiming it (a file created in the run's folder that only one process can
+create), so one that is done early takes what the others would reach last. Workers append one
+JSON line per finished file to a partial report, so the parent can print progress as files
+finish and knows which files a dead worker left. Where a file's job cannot crash the parent
+(the BVH path needs no Blender), the parent takes files too instead of waiting for the workers.
 """
 
 from __future__ import annotations
@@ -42,26 +46,55 @@ Emit = Callable[[int, FileRecord], None]
 """`emit(index, record)`: called in the parent as each file finishes."""
 
 
-def shares(items: list[Item], jobs: int) -> list[list[int]]:
-    """Split item indices into `jobs` shares of similar total size (largest first)."""
-    sizes = [os.path.getsize(it.input) if it.problem is None and os.path.isfile(it.input) else 0 for it in items]
+def shares(items: list[Item], jobs: int, among: list[int] | None = None) -> list[list[int]]:
+    """Split item indices (all, or those `among`) into `jobs` shares of similar total size (largest first)."""
+    among = list(range(len(items))) if among is None else among
+    sizes = {
+        i: os.path.getsize(items[i].input) if items[i].problem is None and os.path.isfile(items[i].input) else 0
+        for i in among
+    }
     out: list[list[int]] = [[] for _ in range(jobs)]
     load = [0] * jobs
-    for i in sorted(range(len(items)), key=lambda k: -sizes[k]):
+    for i in sorted(among, key=lambda k: -sizes[k]):
         j = load.index(min(load))
         out[j].append(i)
         load[j] += sizes[i] + 1
     return [sorted(s) for s in out if s]
 
 
+def orders(items: list[Item], jobs: int, among: list[int]) -> list[list[int]]:
+    """Each taker's order of the files: its own share first, then the others' shares from their ends."""
+    own = shares(items, jobs, among)
+    return [
+        share + [i for k, other in enumerate(own) if k != n for i in reversed(other)] for n, share in enumerate(own)
+    ]
+
+
+def claim(claims: Path, index: int, who: int) -> bool:
+    """Take file `index` for taker `who` (0: the parent); False when another has taken it."""
+    try:
+        fd = os.open(claims / str(index), os.O_WRONLY | os.O_CREAT | os.O_EXCL)
+    except FileExistsError:
+        return False
+    with os.fdopen(fd, "w") as f:
+        f.write(str(who))
+    return True
+
+
+def _claimed(claims: Path) -> dict[int, int]:
+    """File index -> the taker that claimed it (-1 while its claim is being written)."""
+    return {int(p.name): int(p.read_text() or -1) for p in claims.iterdir()}
+
+
 @dataclass
 class _Worker:
     proc: subprocess.Popen
-    share: list[int]  # indices into the item list
-    partial: Path  # JSON lines: {"index": i, "record": {...}} per finished file
+    who: int  # its claims' mark
+    partial: Path  # JSON lines: {"index": i, "record": {...}} per finished file, then {"done": true}
     log: Path
-    read: int = 0  # lines of `partial` already taken
+    read: int = 0  # records of `partial` already taken
     offset: int = 0  # bytes of `partial` already taken
+    done: bool = False  # it has walked all its files
     since: float = field(default_factory=time.monotonic)  # start, or the last record taken
     timed_out: bool = False
 
@@ -71,9 +104,9 @@ class _Worker:
         if self.proc.poll() is not None:
             return
         waited = time.monotonic() - self.since
-        if self.read == len(self.share) and waited > EXIT_GRACE:
+        if self.done and waited > EXIT_GRACE:
             self.proc.kill()
-        elif self.read < len(self.share) and timeout is not None and waited > timeout:
+        elif not self.done and timeout is not None and waited > timeout:
             self.timed_out = True
             self.proc.kill()
 
@@ -92,6 +125,9 @@ class _Worker:
         self.since = time.monotonic()
         for line in new[:end].decode("utf-8").split("\n")[:-1]:
             entry = json.loads(line)
+            if entry.get("done"):
+                self.done = True
+                continue
             index, record = entry["index"], FileRecord.from_json(entry["record"])
             records[index] = record
             emit(index, record)
@@ -105,14 +141,16 @@ class _Worker:
         )
 
 
-def _start(workdir: Path, n: int, share: list[int], items: list[Item], options: Options, command: list[str]) -> _Worker:
-    """Write worker `n`'s job file and start it."""
+def _start(workdir: Path, n: int, order: list[int], items: list[Item], options: Options, command: list[str]) -> _Worker:
+    """Write worker `n`'s job file (the files it may take, in its order) and start it."""
     job, partial, log = workdir / f"job{n}.json", workdir / f"partial{n}.jsonl", workdir / f"worker{n}.log"
     job.write_text(
         json.dumps(
             {
-                "items": [items[i].__dict__ for i in share],
-                "indices": share,
+                "items": [items[i].__dict__ for i in order],
+                "indices": order,
+                "who": n,
+                "claims": str(workdir / CLAIMS),
                 "options": options.to_json(),
                 "partial": str(partial),
                 "parent": os.getpid(),
@@ -128,28 +166,49 @@ def _start(workdir: Path, n: int, share: list[int], items: list[Item], options: 
         proc = subprocess.Popen(
             [*command, WORKER_FLAG, str(job)], stdin=subprocess.DEVNULL, stdout=out, stderr=out, env=env
         )
-    return _Worker(proc, share, partial, log)
+    return _Worker(proc, n, partial, log)
+
+
+CLAIMS = "claims"
+"""The run folder's folder of claims, one file per file taken (`claim`)."""
 
 
 def run_parallel(
-    items: list[Item], options: Options, jobs: int, command: list[str], emit: Emit, timeout: float | None = None
+    items: list[Item],
+    options: Options,
+    jobs: int,
+    command: list[str],
+    emit: Emit,
+    timeout: float | None = None,
+    own: Callable[[Item, Options], FileRecord] | None = None,
 ) -> list[FileRecord]:
-    """Process the items in `jobs` worker processes started with `command`. A file that takes
-    longer than `timeout` seconds is stopped and reported; the rest of its share goes on."""
+    """Process the items in `jobs` takers: worker processes started with `command`, and, with
+    `own` (the per-file job, where it cannot crash the parent) and no `timeout`, the parent itself
+    as one of them. A file that takes longer than `timeout` seconds is stopped and reported; the
+    others go on."""
     records: list[FileRecord | None] = [None] * len(items)
     workdir = Path(tempfile.mkdtemp(prefix="twist_refiner_batch_"))
+    (workdir / CLAIMS).mkdir()
     workers: list[_Worker] = []
+    takes = own is not None and timeout is None
     try:
-        todo = shares(items, jobs)
+        todo = list(range(len(items)))
         while todo:
-            batch = [_start(workdir, len(workers) + n, share, items, options, command) for n, share in enumerate(todo)]
+            plan = orders(items, min(jobs, len(todo)), todo)
+            mine = plan.pop(0) if takes and len(plan) > 1 else []
+            batch = [
+                _start(workdir, len(workers) + n + 1, order, items, options, command) for n, order in enumerate(plan)
+            ]
             workers += batch
+            for index in mine:
+                _look(batch, records, emit, timeout)
+                if claim(workdir / CLAIMS, index, 0):
+                    records[index] = own(items[index], options)
+                    emit(index, records[index])
             while any(w.proc.poll() is None for w in batch):
-                for w in batch:
-                    w.take_finished(records, emit)
-                    w.watch(timeout)
+                _look(batch, records, emit, timeout)
                 time.sleep(WORKER_POLL)
-            todo = [rest for w in batch if (rest := _settle(w, items, records, emit, timeout))]
+            todo = _settle(batch, items, records, emit, timeout, _claimed(workdir / CLAIMS))
         return records
     except KeyboardInterrupt:
         for w in workers:
@@ -168,21 +227,29 @@ def run_parallel(
         shutil.rmtree(workdir, ignore_errors=True)
 
 
-def _settle(w: _Worker, items: list[Item], records: list, emit: Emit, timeout: float | None) -> list[int]:
-    """Record what an ended worker left undone; returns the files to give a new worker (the
-    rest of a share whose worker was stopped on a file that took too long)."""
-    w.take_finished(records, emit)
-    left = [i for i in w.share if records[i] is None]
-    if w.timed_out and left:
-        stuck, left = left[0], left[1:]
-        why = f"stopped: it took longer than --timeout {timeout:g} s"
-        records[stuck] = FileRecord.failed(items[stuck].input, items[stuck].format, why)
-        emit(stuck, records[stuck])
-        return left
-    for i in left:
-        records[i] = FileRecord.failed(items[i].input, items[i].format, w.death_note())
-        emit(i, records[i])
-    return []
+def _look(batch: list[_Worker], records: list, emit: Emit, timeout: float | None) -> None:
+    for w in batch:
+        w.take_finished(records, emit)
+        w.watch(timeout)
+
+
+def _settle(batch: list[_Worker], items: list[Item], records: list, emit: Emit, timeout, claimed: dict[int, int]):
+    """Record what the ended workers left undone; returns the files to give new workers (those
+    nobody took because every worker left was stopped on a file that took too long)."""
+    for w in batch:
+        w.take_finished(records, emit)
+    for w in batch:
+        for i in sorted(i for i, who in claimed.items() if who == w.who and records[i] is None):
+            why = f"stopped: it took longer than --timeout {timeout:g} s" if w.timed_out else w.death_note()
+            records[i] = FileRecord.failed(items[i].input, items[i].format, why)
+            emit(i, records[i])
+    left = [i for i, r in enumerate(records) if r is None]
+    if left and not any(w.timed_out for w in batch):  # no worker could take them: they end as the last one did
+        for i in left:
+            records[i] = FileRecord.failed(items[i].input, items[i].format, batch[-1].death_note())
+            emit(i, records[i])
+        return []
+    return left
 
 
 def _stop_with_parent(parent: int) -> None:
@@ -200,13 +267,18 @@ def _stop_with_parent(parent: int) -> None:
 
 
 def run_worker(job_path: str, process: Callable[[Item, Options], FileRecord]) -> int:
-    """Process a share of the files, appending one JSON line per file to the partial report."""
+    """Process the files of a job that no other taker has claimed, appending one JSON line per
+    file to the partial report, and a last one when every file is done."""
     job = json.loads(Path(job_path).read_text())
     _stop_with_parent(job["parent"])
     options = Options.from_json(job["options"])
+    claims = Path(job["claims"])
     with open(job["partial"], "a", encoding="utf-8") as out:
         for index, data in zip(job["indices"], job["items"], strict=True):
+            if not claim(claims, index, job["who"]):
+                continue
             record = process(Item(**data), options)
             out.write(json.dumps({"index": index, "record": record.to_json()}) + "\n")
             out.flush()
+        out.write(json.dumps({"done": True}) + "\n")
     return EXIT_OK

@@ -26,11 +26,16 @@ from .files import Item
 SCRIPT = Path(__file__).resolve().parent.parent / "batch.py"
 
 
+def _bvh_path_only(items: list[Item], options: Options) -> bool:
+    """Every file takes the BVH path, whose job needs no Blender."""
+    return not options.bvh_through_blender and all(it.format == "bvh" for it in items)
+
+
 def _worker_command(items: list[Item], options: Options) -> list[str]:
     """How to start a worker: the batch script in a new process of the same Blender, or, when
     every file takes the BVH path, the command without Blender in Blender's own Python (the same
     job on those files; it starts in a tenth of the time)."""
-    if not options.bvh_through_blender and all(it.format == "bvh" for it in items):
+    if _bvh_path_only(items, options):
         return cli.worker_command()
     if bpy.app.binary_path:
         # Inside a Blender binary: factory start-up so an installed copy of the add-on
@@ -39,7 +44,9 @@ def _worker_command(items: list[Item], options: Options) -> list[str]:
     return [sys.executable, str(SCRIPT), "--"]
 
 
-BACKEND = drive.Backend(job.process, _worker_command, bpy.app.version_string, finish=formats.empty_file)
+BACKEND = drive.Backend(
+    job.process, _worker_command, bpy.app.version_string, finish=formats.empty_file, parent_takes=_bvh_path_only
+)
 """Ends with the empty factory file loaded, so what Blender does at exit never depends on the
 last input (a .blend with a Python driver makes 4.5's module hang in its teardown)."""
 
