@@ -528,3 +528,14 @@ def test_the_parent_takes_files_beside_its_worker_and_each_file_is_done_once(tmp
     takers = [r.warnings[0] for r in records]
     assert takers.count("parent") == len(done) and len(set(done)) == len(done)
     assert 0 < takers.count("parent") < len(items) and "worker" in takers
+
+
+def test_workers_stopped_before_they_take_a_file_still_end_the_run(tmp_path):
+    """A time limit shorter than a worker's start: each start is charged to the file it would have
+    taken, so every file is reported and the run ends."""
+    items = worker_items(tmp_path, ["a.bvh", "b.bvh", "c.bvh"])
+    command = [sys.executable, "-c", WORKER.format(repo=str(REPO), linger=0), "--"]
+    options = arguments.validate(arguments.build_parser().parse_args(["a.bvh", "-o", str(tmp_path)])).options
+    with time_limit(60):
+        records = pool.run_parallel(items, options, 2, command, lambda i, r: None, timeout=0.001)
+    assert [r.error for r in records] == ["stopped: it took longer than --timeout 0.001 s"] * 3

@@ -247,7 +247,7 @@ def test_a_workers_records_are_taken_once_each_as_its_lines_are_completed(tmp_pa
     for its end, and no record is taken twice however often the parent looks."""
     partial = tmp_path / "partial0.jsonl"
     line = [json.dumps({"index": i, "record": _record().to_json()}) + "\n" for i in range(3)]
-    worker = pool._Worker(subprocess.Popen([sys.executable, "-c", "pass"]), [0, 1, 2], partial, tmp_path / "log")
+    worker = pool._Worker(subprocess.Popen([sys.executable, "-c", "pass"]), 1, [0, 1, 2], partial, tmp_path / "log")
     worker.proc.wait()
     records, seen = [None] * 3, []
     partial.write_text(line[0] + line[1][:10])

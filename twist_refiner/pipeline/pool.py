@@ -90,6 +90,7 @@ def _claimed(claims: Path) -> dict[int, int]:
 class _Worker:
     proc: subprocess.Popen
     who: int  # its claims' mark
+    order: list[int]  # the files it may take, in its order
     partial: Path  # JSON lines: {"index": i, "record": {...}} per finished file, then {"done": true}
     log: Path
     read: int = 0  # records of `partial` already taken
@@ -166,7 +167,7 @@ def _start(workdir: Path, n: int, order: list[int], items: list[Item], options: 
         proc = subprocess.Popen(
             [*command, WORKER_FLAG, str(job)], stdin=subprocess.DEVNULL, stdout=out, stderr=out, env=env
         )
-    return _Worker(proc, n, partial, log)
+    return _Worker(proc, n, order, partial, log)
 
 
 CLAIMS = "claims"
@@ -239,7 +240,11 @@ def _settle(batch: list[_Worker], items: list[Item], records: list, emit: Emit, 
     for w in batch:
         w.take_finished(records, emit)
     for w in batch:
-        for i in sorted(i for i, who in claimed.items() if who == w.who and records[i] is None):
+        mine = sorted(i for i, who in claimed.items() if who == w.who and records[i] is None)
+        if w.timed_out and not mine:  # stopped while it started: the file it would have taken is the one stopped
+            mine = [i for i in w.order if records[i] is None and i not in claimed][:1]
+            claimed.update(dict.fromkeys(mine, w.who))
+        for i in mine:
             why = f"stopped: it took longer than --timeout {timeout:g} s" if w.timed_out else w.death_note()
             records[i] = FileRecord.failed(items[i].input, items[i].format, why)
             emit(i, records[i])
