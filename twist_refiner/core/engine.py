@@ -444,7 +444,7 @@ def _stands_out(
     last, span = jump.shape[1] - 1, 2 * window + 1
     around = cols[:, None] + offsets
     around = np.where(around < 0, around + span, np.where(around > last, around - span, around))
-    around = np.clip(around, 0, last)
+    around = np.minimum(np.maximum(around, 0), last)  # np.clip, without its per-call cost
     local = 1.4826 * np.median(reading[rows[:, None], around], axis=1)
     burst = local > BURST * noise[rows]
     return ~burst | (np.abs(jump[rows, cols]) > LOCAL_FACTOR * local)
@@ -461,8 +461,9 @@ def _quiet_neighbours(suspect: np.ndarray, rows: np.ndarray):
     if not (quiet.size and rows.size):
         return rows[:0], rows[:0], rows[:0]
     pos = np.searchsorted(quiet, rows)
-    before = quiet[np.clip(pos - 1, 0, quiet.size - 1)]
-    after = quiet[np.clip(pos, 0, quiet.size - 1)]
+    # 0 <= pos <= quiet.size: each side needs one bound (np.clip costs ten times as much).
+    before = quiet[np.maximum(pos - 1, 0)]
+    after = quiet[np.minimum(pos, quiet.size - 1)]
     chain_of = rows // steps
     before_ok = before // steps == chain_of
     after_ok = after // steps == chain_of

@@ -37,7 +37,7 @@ def normalize(q: np.ndarray) -> np.ndarray:
 def normalize_vector(v: np.ndarray) -> np.ndarray:
     """Unit vectors; zero-length vectors stay zero (callers decide what that means)."""
     v = np.asarray(v, dtype=float)
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True))  # np.linalg.norm's own sum, without its per-call cost
     return np.divide(v, n, out=np.zeros_like(v), where=n > _EPS)
 
 
