@@ -438,3 +438,10 @@ def test_of_two_pairings_that_close_alike_the_shorter_is_corrected():
     assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(200, 229)]
     assert [(iv.first, iv.held) for iv in result.intervals if not iv.corrected] == [(20, "unreturned")]
     assert metrics.error_degrees(result.parent, clip_p).max() < 2.0
+
+
+def test_the_engines_median_is_numpys():
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 3, 4, 17, 1000, 1001):
+        for x in (rng.normal(size=(5, n)), rng.integers(0, 3, size=(5, n)).astype(float)):
+            assert np.array_equal(engine._median(x), np.median(x, axis=-1)), n

@@ -331,6 +331,16 @@ CLOSE_SHARE = 0.25
 """A jump that brings the offset back to within this share of its level closes the interval."""
 
 
+def _median(x: np.ndarray) -> np.ndarray:
+    """np.median along the last axis (the same values), without its per-call cost: the engine
+    takes a few medians of every block of chains."""
+    half = x.shape[-1] // 2
+    if x.shape[-1] % 2:
+        return np.partition(x, half, axis=-1)[..., half]
+    middle = np.partition(x, (half - 1, half), axis=-1)
+    return (middle[..., half - 1] + middle[..., half]) / 2.0
+
+
 def _local_baseline(x: np.ndarray) -> np.ndarray:
     """Median of the two steps before and the two after each step, along the last axis."""
     first, last = x[..., :1], x[..., -1:]
@@ -396,12 +406,12 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     # Against the median of its neighbours, noise stays noise while a ramp's inside
     # does not stand out: this first reading is what local noise is measured on.
     first_reading = np.abs(local[0])
-    first_noise = 1.4826 * np.median(first_reading, axis=1)
+    first_noise = 1.4826 * _median(first_reading)
     _grow_ramps(counter, suspect, np.maximum(tau, NOISE_FACTOR * first_noise), limits.ramp)
     _remeasure_suspects((counter, common, other), local, suspect)
     jump, common_step, other_step = local
     # The chain's own noise, measured once the jumps no longer spoil their neighbours.
-    noise = 1.4826 * np.median(np.abs(jump), axis=1)
+    noise = 1.4826 * _median(np.abs(jump))
     tolerance = np.maximum(tau, NOISE_FACTOR * noise)
     unusual = 0.5 * np.abs(common_step) + np.maximum(0.0, other_step)
     purity = np.abs(jump) / (np.abs(jump) + unusual + 1e-12)
@@ -445,7 +455,7 @@ def _stands_out(
     around = cols[:, None] + offsets
     around = np.where(around < 0, around + span, np.where(around > last, around - span, around))
     around = np.minimum(np.maximum(around, 0), last)  # np.clip, without its per-call cost
-    local = 1.4826 * np.median(reading[rows[:, None], around], axis=1)
+    local = 1.4826 * _median(reading[rows[:, None], around])
     burst = local > BURST * noise[rows]
     return ~burst | (np.abs(jump[rows, cols]) > LOCAL_FACTOR * local)
 
