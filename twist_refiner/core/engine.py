@@ -179,12 +179,13 @@ def _validate_rotations(name: str, q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     if q.ndim != 2 or q.shape[1] != 4:
         raise ValueError(f"{name} rotations must have shape (frames, 4), got {q.shape}")
+    # Rotations read from keys arrive unit already: keep them rather than copy them (a NaN or
+    # an infinity is never unit, so only the others are looked at for them).
+    if np.all(np.abs(np.einsum("ij,ij->i", q, q) - 1.0) < 1e-12):
+        return q
     if not np.all(np.isfinite(q)):
         bad = int(np.flatnonzero(~np.all(np.isfinite(q), axis=1))[0])
         raise ValueError(f"{name} rotations contain NaN or infinite values (first at sample {bad})")
-    # Rotations read from keys arrive unit already: keep them rather than copy them.
-    if np.all(np.abs(np.einsum("ij,ij->i", q, q) - 1.0) < 1e-12):
-        return q
     return Q.normalize(q)
 
 
