@@ -47,7 +47,7 @@ Emit = Callable[[int, FileRecord], None]
 
 
 def shares(items: list[Item], jobs: int, among: list[int] | None = None) -> list[list[int]]:
-    """Split item indices (all, or those `among`) into `jobs` shares of similar total size (largest first)."""
+    """Split item indices (all, or those `among`) into `jobs` shares of similar total size, each largest first."""
     among = list(range(len(items))) if among is None else among
     sizes = {
         i: os.path.getsize(items[i].input) if items[i].problem is None and os.path.isfile(items[i].input) else 0
@@ -59,11 +59,12 @@ def shares(items: list[Item], jobs: int, among: list[int] | None = None) -> list
         j = load.index(min(load))
         out[j].append(i)
         load[j] += sizes[i] + 1
-    return [sorted(s) for s in out if s]
+    return [s for s in out if s]
 
 
 def orders(items: list[Item], jobs: int, among: list[int]) -> list[list[int]]:
-    """Each taker's order of the files: its own share first, then the others' shares from their ends."""
+    """Each taker's order of the files: its own share, largest first, then the others' from their ends,
+    so that what is left to take from another at the end is its smallest files."""
     own = shares(items, jobs, among)
     return [
         share + [i for k, other in enumerate(own) if k != n for i in reversed(other)] for n, share in enumerate(own)
@@ -206,9 +207,10 @@ def run_parallel(
                 if claim(workdir / CLAIMS, index, 0):
                     records[index] = own(items[index], options)
                     emit(index, records[index])
-            while any(w.proc.poll() is None for w in batch):
+            while alive := [w for w in batch if w.proc.poll() is None]:
                 _look(batch, records, emit, timeout)
-                time.sleep(WORKER_POLL)
+                with contextlib.suppress(subprocess.TimeoutExpired):  # back at once when it ends
+                    alive[0].proc.wait(timeout=WORKER_POLL)
             todo = _settle(batch, items, records, emit, timeout, _claimed(workdir / CLAIMS))
         return records
     except KeyboardInterrupt:
