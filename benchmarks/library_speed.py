@@ -1,16 +1,16 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Whole libraries: the BVH path without Blender against the Blender path, side by side in one run.
 
-    .venvs/bpy45/bin/python benchmarks/library_speed.py [--limit N] [--rounds 3] [--repeat 10] [--no-dask]
+    .venvs/bpy45/bin/python benchmarks/library_speed.py [--limit N] [--rounds 3] [--pairs 3] [--repeat 10] [--no-dask]
 
 Over the CMU clips in ../shared/data/cmu (all 98 by default, each with seeded injected
 twist errors, as the tests draw them), every run exactly as a user starts it:
 1. `batch.py --bvh-through-blender --jobs 1` (Blender's importer) and `batch.py --jobs 1`
    (the BVH path): files/s and their ratio;
 2. the BVH path at `--jobs 2` against `--jobs 1`;
-   1 and 2 in ROUNDS rounds, one run of each in turn, so that a drift of the machine's speed
-   (here it can change a run by a quarter within minutes) falls on every run of a round alike;
-   each round's ratios are printed, then their medians;
+   1 and 2 in ROUNDS rounds: a Blender path run, then PAIRS pairs of BVH path runs at --jobs 1
+   and 2 in turn, so that a drift of the machine's speed (here it can change a run by a quarter
+   within minutes) falls on the runs compared alike; every ratio is printed, then their medians;
 3. peak RSS of the batch process (`--jobs 1`) over the clips, and over the same clips listed
    REPEAT times (REPEAT folders of links, `--recursive`): memory must stay flat;
 4. the `twist-refiner` command on a Dask cluster started here (a scheduler and two workers on
@@ -131,41 +131,44 @@ def rate(report: dict) -> float:
     return report["summary"]["files_per_second"]
 
 
-def speed_rounds(clips: Path, work: Path, rounds: int) -> float:
-    """The Blender path, the BVH path and the BVH path at --jobs 2, in turn, `rounds` times; prints
-    each run, each round's ratios and their medians. Returns the BVH path's peak RSS at --jobs 1 (MB)."""
-    runs = (
-        ("Blender path, --jobs 1", "blender", ["--bvh-through-blender"]),
-        ("BVH path, --jobs 1", "direct1", []),
-        ("BVH path, --jobs 2", "direct2", ["--jobs", "2"]),
-    )
+def speed_rounds(clips: Path, work: Path, rounds: int, pairs: int) -> float:
+    """`rounds` times: the Blender path once, then the BVH path at --jobs 1 and at --jobs 2 in turn,
+    `pairs` times; prints each run, the ratios (a round's BVH runs against its Blender run, each
+    --jobs 2 run against the --jobs 1 run before it) and their medians. Returns the BVH path's
+    peak RSS at --jobs 1 (MB)."""
     print(f"{'round':<6} {'run':<28} {'wall s':>7} {'files/s':>8} {'peak RSS MB':>12}")
-    ratios, jobs, rss = [], [], {}
+    ratios, jobs, rss = [], [], 0.0
     for k in range(rounds):
-        speed = {}
-        for label, name, extra in runs:
-            out = work / f"{name}{k}"
-            rep, rss[name] = batch([str(clips), *extra], out, work)
-            speed[name] = rate(rep)
-            print(f"{k + 1:<6} {label:<28} {rep['summary']['wall_seconds']:7.1f} {speed[name]:8.2f} {rss[name]:12.0f}")
-        same = digests(work / f"direct1{k}") == digests(work / f"direct2{k}")
-        ratios.append(speed["direct1"] / speed["blender"])
-        jobs.append(speed["direct2"] / speed["direct1"])
-        print(
-            f"{'':<6} BVH / Blender path {ratios[-1]:.1f}x; --jobs 2 / --jobs 1 {jobs[-1]:.2f}x; "
-            f"--jobs 2 outputs byte-identical to --jobs 1: {same}"
-        )
-        for name in ("blender", "direct2"):
-            shutil.rmtree(work / f"{name}{k}", ignore_errors=True)
-    print(f"BVH path / Blender path at --jobs 1, median of {rounds}: {np.median(ratios):.1f}x (goal 10x)")
-    print(f"BVH path --jobs 2 / --jobs 1, median of {rounds}: {np.median(jobs):.2f}x (goal 1.8x)")
-    return rss["direct1"]
+        blender, rss_blender = batch([str(clips), "--bvh-through-blender"], work / f"blender{k}", work)
+        _show(k, "Blender path, --jobs 1", blender, rss_blender)
+        shutil.rmtree(work / f"blender{k}", ignore_errors=True)
+        for n in range(pairs):
+            one, rss = batch([str(clips)], work / f"direct1_{k}_{n}", work)
+            two, _ = batch([str(clips), "--jobs", "2"], work / f"direct2_{k}_{n}", work)
+            _show(k, "BVH path, --jobs 1", one, rss)
+            _show(k, "BVH path, --jobs 2", two, None)
+            same = digests(work / f"direct1_{k}_{n}") == digests(work / f"direct2_{k}_{n}")
+            ratios.append(rate(one) / rate(blender))
+            jobs.append(rate(two) / rate(one))
+            print(f"{'':<6} {ratios[-1]:.1f}x the Blender path; --jobs 2 {jobs[-1]:.2f}x --jobs 1; same files: {same}")
+            shutil.rmtree(work / f"direct2_{k}_{n}", ignore_errors=True)
+            if (k, n) != (0, 0):
+                shutil.rmtree(work / f"direct1_{k}_{n}", ignore_errors=True)
+    print(f"BVH path / Blender path at --jobs 1, median of {len(ratios)}: {np.median(ratios):.1f}x (goal 10x)")
+    print(f"BVH path --jobs 2 / --jobs 1, median of {len(jobs)}: {np.median(jobs):.2f}x (goal 1.8x)")
+    return rss
+
+
+def _show(k: int, label: str, report: dict, rss: float | None) -> None:
+    shown = f"{rss:12.0f}" if rss is not None else ""
+    print(f"{k + 1:<6} {label:<28} {report['summary']['wall_seconds']:7.1f} {rate(report):8.2f} {shown}")
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--limit", type=int, default=0, help="only the first N clips (default: all)")
-    parser.add_argument("--rounds", type=int, default=3, help="rounds of the three speed runs (default 3)")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds of the speed runs (default 3)")
+    parser.add_argument("--pairs", type=int, default=3, help="BVH path --jobs 1 / --jobs 2 pairs per round (default 3)")
     parser.add_argument("--repeat", type=int, default=10, help="times the clips are listed for the memory run")
     parser.add_argument("--no-dask", action="store_true", help="leave out the Dask run")
     args = parser.parse_args()
@@ -185,7 +188,7 @@ def main() -> int:
             f"Blender {bpy.app.version_string}, {len(files)} CMU clips, {frames} frames, injected errors, "
             f"{os.cpu_count()} CPUs"
         )
-        rss1 = speed_rounds(clips, work, args.rounds)
+        rss1 = speed_rounds(clips, work, args.rounds, args.pairs)
         many = work / "many"
         for k in range(args.repeat):
             (many / f"copy{k}").mkdir(parents=True)
@@ -205,7 +208,7 @@ def main() -> int:
             local = command_run([str(clips), "--output", str(work / "local")], env)
             remote = command_run([str(clips), "--output", str(work / "remote"), "--scheduler", address], env)
         same = digests(work / "local") == digests(work / "remote") and digests(work / "local") == digests(
-            work / "direct10"
+            work / "direct1_0_0"
         )
         print(
             f"twist-refiner, local --jobs 1: {len(files) / local:.2f} files/s; Dask, 2 workers on 127.0.0.1: "
