@@ -12,7 +12,8 @@ twist errors, as the tests draw them), every run exactly as a user starts it:
    and 2 in turn, so that a drift of the machine's speed (here it can change a run by a quarter
    within minutes) falls on the runs compared alike; every ratio is printed, then their medians;
 3. peak RSS of the batch process (`--jobs 1`) over the clips, and over the same clips listed
-   REPEAT times (REPEAT folders of links, `--recursive`): memory must stay flat;
+   REPEAT times (REPEAT folders of links, `--recursive`): memory must stay flat; then those files
+   at `--jobs 2`, where a worker's start weighs less than on 98 clips;
 4. the `twist-refiner` command on a Dask cluster started here (a scheduler and two workers on
    127.0.0.1, from .venvs/dask), its files/s, and whether its outputs are byte for byte the
    local run's.
@@ -199,6 +200,10 @@ def main() -> int:
             f"peak RSS, --jobs 1: {rss1:.0f} MB for {len(files)} clips, {rss_many:.0f} MB for the same clips listed "
             f"{args.repeat} times ({repeated['summary']['files']} files, {rate(repeated):.2f} files/s)"
         )
+        shutil.rmtree(work / "repeated", ignore_errors=True)
+        both, _ = batch([str(many), "--recursive", "--jobs", "2"], work / "repeated", work)
+        gain = rate(both) / rate(repeated)
+        print(f"the same {both['summary']['files']} files at --jobs 2: {rate(both):.2f} files/s, {gain:.2f}x --jobs 1")
         shutil.rmtree(work / "repeated", ignore_errors=True)
 
         if args.no_dask or not (DASK_BIN / "python").exists():
