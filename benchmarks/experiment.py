@@ -23,6 +23,7 @@ sys.path.insert(0, str(REPO))
 from twist_refiner.core import bvh, engine, experiment  # noqa: E402
 
 PAPER_JOINTS = ("Shoulder", "Arm", "ForeArm", "UpLeg", "Leg")
+THROUGHPUT_PASSES = 7
 HINGE_JOINTS = ("Arm", "UpLeg")
 
 REAL_EVENTS = (
@@ -203,12 +204,13 @@ def main(argv=None) -> int:
     real_data(paths)
     if not args.real_data_only:
         clips = experiment.load(paths)
-        speeds = {e: experiment.throughput(clips, e) for e in engine.ESTIMATORS}
+        # The best pass: on a shared machine one pass can take a third longer than the next.
+        speeds = {e: experiment.throughput(clips, e, repeats=THROUGHPUT_PASSES) for e in engine.ESTIMATORS}
         frames = sum(c.samples for c in clips)
         chain_frames = sum(len(c.order) * c.samples for c in clips)
         print(
             f"\nCore throughput (refine_chains on the {len(clips)} clean clips, every chain, {frames} frames, "
-            f"{chain_frames} chain-frames, one core, best of 3): "
+            f"{chain_frames} chain-frames, one core, best of {THROUGHPUT_PASSES}): "
             + ", ".join(f"{e} {v / 1e6:.2f} M chain-frames/s" for e, v in speeds.items())
         )
     print(f"finished in {time.perf_counter() - started:.1f} s")
