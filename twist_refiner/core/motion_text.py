@@ -68,14 +68,14 @@ def _scan_bytes(body: str) -> MotionText | None:
     space = data <= ord(" ")
     first = np.flatnonzero(~space & np.concatenate(([True], space[:-1])))
     starts = _line_starts(raw, data)
-    first_tokens = np.searchsorted(first, starts[:-1]).astype(np.int64)
+    first_tokens = np.searchsorted(first, starts[:-1]).astype(np.int64, copy=False)
     counts = np.diff(np.append(first_tokens, first.size))
     if ((counts != 0) & (counts != counts.max(initial=0))).any():
         return None
     values = _table_values(body) if first.size else np.empty(0)
     if values is None or values.size != first.size:
         return None
-    return MotionText(values, first.astype(np.int64), first_tokens, _decimals(body, data, space))
+    return MotionText(values, first.astype(np.int64, copy=False), first_tokens, _decimals(body, data, space))
 
 
 def _line_starts(raw: bytes, data: np.ndarray) -> np.ndarray:
@@ -87,7 +87,7 @@ def _line_starts(raw: bytes, data: np.ndarray) -> np.ndarray:
     else:
         breaks = np.flatnonzero(data == 10)
     ends = breaks + 1 if breaks.size and breaks[-1] == data.size - 1 else np.append(breaks + 1, data.size)
-    return np.concatenate(([0], ends)).astype(np.int64)
+    return np.concatenate(([0], ends)).astype(np.int64, copy=False)
 
 
 def _table_values(body: str) -> np.ndarray | None:
@@ -110,13 +110,17 @@ def _decimals(body: str, data: np.ndarray, space: np.ndarray) -> int:
     dots = np.flatnonzero(data == ord("."))
     if dots.size == 0:
         return 0
-    spaced = np.append(space, True)  # the end of the text ends a token
     first = int(dots[0])
     guess = len(body[first + 1 : first + 64]) - len(body[first + 1 : first + 64].lstrip("0123456789"))
-    if np.take(spaced, dots + guess + 1, mode="clip").all():  # past the end: fewer digits
+    if _ended(space, dots + guess + 1).all():
         return guess
     run = 0
     while dots.size:
-        dots = dots[~spaced[dots + run + 1]]
+        dots = dots[~_ended(space, dots + run + 1)]
         run += dots.size > 0
     return run
+
+
+def _ended(space: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Whether a token has ended by each offset: a space there, or the end of the text."""
+    return np.take(space, at, mode="clip") | (at >= space.size)
