@@ -253,8 +253,8 @@ def test_a_workers_records_are_taken_once_each_as_its_lines_are_completed(tmp_pa
     partial.write_text(line[0] + line[1][:10])
     worker.take_finished(records, lambda i, r: seen.append(i))
     worker.take_finished(records, lambda i, r: seen.append(i))
-    assert seen == [0] and worker.read == 1
+    assert seen == [0] and records[1] is None
     with open(partial, "a") as f:
         f.write(line[1][10:] + line[2])
     worker.take_finished(records, lambda i, r: seen.append(i))
-    assert seen == [0, 1, 2] and worker.read == 3 and all(r is not None for r in records)
+    assert seen == [0, 1, 2] and all(r is not None for r in records)

@@ -33,7 +33,7 @@ WORKER_FLAG = "--twist-refiner-worker"
 """`batch.py -- --twist-refiner-worker JOB.json`: how the parent starts a worker (internal)."""
 
 EXIT_GRACE = 20.0
-"""Seconds a worker that has reported every file of its share gets to exit before it is killed
+"""Seconds a worker that has walked all its files gets to exit before it is killed
 (Blender's module can hang in its own teardown; nothing of the worker's is lost by then)."""
 
 PARENT_POLL = 0.5
@@ -94,15 +94,14 @@ class _Worker:
     order: list[int]  # the files it may take, in its order
     partial: Path  # JSON lines: {"index": i, "record": {...}} per finished file, then {"done": true}
     log: Path
-    read: int = 0  # records of `partial` already taken
     offset: int = 0  # bytes of `partial` already taken
     done: bool = False  # it has walked all its files
     since: float = field(default_factory=time.monotonic)  # start, or the last record taken
     timed_out: bool = False
 
     def watch(self, timeout: float | None) -> None:
-        """Kill a worker that has reported its whole share and still has not exited, or that
-        has spent longer than `timeout` on one file."""
+        """Kill a worker that has walked all its files and still has not exited, or that has
+        spent longer than `timeout` on one file."""
         if self.proc.poll() is not None:
             return
         waited = time.monotonic() - self.since
@@ -133,7 +132,6 @@ class _Worker:
             index, record = entry["index"], FileRecord.from_json(entry["record"])
             records[index] = record
             emit(index, record)
-            self.read += 1
 
     def death_note(self) -> str:
         """Why the files this worker did not finish failed: its exit code and last log line."""
