@@ -20,12 +20,12 @@ from __future__ import annotations
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
 from . import bvh as B
-from .chains import BoneRecord
+from .chains import BoneRecord, Chain
+from .engine import ChainGeometry
 
 ZERO_LENGTH = 0.001
 """A tail this close to its head is moved ZERO_TAIL along the file's +Y (Blender's +Z)."""
@@ -35,6 +35,14 @@ ZERO_TAIL = 0.1
 _SAFE_THRESHOLD = 6.1e-3
 _CRITICAL_THRESHOLD = 2.5e-4
 """Where Blender's bone matrix leaves its general formula near the -Y direction (armature.cc)."""
+
+
+@dataclass
+class RigDerived:
+    """What callers compute from a rig alone, kept with it for the next clip of the same skeleton."""
+
+    candidates: list[Chain] | None = None  # `refine_bvh.detected_chains`
+    geometries: dict[Chain, ChainGeometry] = field(default_factory=dict)  # `refine_bvh._geometry`
 
 
 @dataclass(frozen=True)
@@ -52,7 +60,7 @@ class ImportedRig:
     tails: np.ndarray  # (J, 3) tail_local
     matrices: np.ndarray  # (J, 3, 3) rotation part of matrix_local
     rest: np.ndarray  # (J, 4) rest rotations in BVH axes (bvh.rest_rotations of the matrices), made once
-    derived: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
+    derived: RigDerived = field(default_factory=RigDerived, repr=False, compare=False)
 
     def bone_records(self) -> list[BoneRecord]:
         """(name, parent name, head) per bone, as `chains.detect_chains` takes them."""

@@ -120,9 +120,9 @@ def detected_chains(clip: B.BVH, rig: ImportedRig | None = None) -> list[Chain]:
     """The chains automatic detection allows on the armature the importer would make: both forms
     of each limb with a hinge, in processing order; `refine_bvh` keeps the one the data support."""
     rig = rig or import_rig(clip)
-    if "candidates" not in rig.derived:
-        rig.derived["candidates"] = detect_chains(rig.bone_records()).with_hinges()
-    return list(rig.derived["candidates"])
+    if rig.derived.candidates is None:
+        rig.derived.candidates = detect_chains(rig.bone_records()).with_hinges()
+    return list(rig.derived.candidates)
 
 
 def _between(rig: ImportedRig, parent: int, child: int) -> list[int] | None:
@@ -141,7 +141,7 @@ def _skip(chain: Chain, reason: str) -> str:
 
 def _geometry(rig: ImportedRig, chain: Chain) -> engine.ChainGeometry:
     """The chain's rest geometry, made once per rig; ValueError with the reason when its bones cannot give one."""
-    made = rig.derived.setdefault("geometries", {})
+    made = rig.derived.geometries
     if chain not in made:
         made[chain] = _made_geometry(rig, chain)
     return made[chain]
