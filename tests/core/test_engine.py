@@ -396,12 +396,8 @@ def test_a_small_error_is_paired_across_a_smaller_unreturned_twist_inside_it():
     # An 18° error with a natural 8° counter-twist inside it that never returns: the error's
     # onset and return must pair without the smaller jump, which is left flagged on its own.
     parent, child = limb_motion(4.0, 120.0, seed=5)
-    natural = np.zeros(len(parent))
-    natural[170:] = np.radians(8.0)
-    clip_p, clip_c = engine.add_twist(parent, child, GEOMETRY, natural)
-    error = np.zeros(len(parent))
-    error[160:180] = np.radians(18.0)
-    bad_p, bad_c = engine.add_twist(clip_p, clip_c, GEOMETRY, error)
+    clip_p, clip_c = inject(parent, child, [(170, len(parent) - 1, 8.0)])
+    bad_p, bad_c = inject(clip_p, clip_c, [(160, 179, 18.0)])
     result = refine(bad_p, bad_c)
     assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(160, 179)]
     assert [(iv.first, iv.held) for iv in result.intervals if not iv.corrected] == [(170, "unreturned")]
@@ -427,13 +423,8 @@ def test_of_two_pairings_that_close_alike_the_shorter_is_corrected():
     # coincides with a natural 3° step: the error's onset closes the earlier jump about as well
     # as its own return does, and the error's own, much shorter pairing must win.
     parent, child = limb_motion(4.0, 120.0, seed=1)
-    natural = np.zeros(len(parent))
-    natural[20:] += np.radians(-30.0)
-    natural[230:] += np.radians(3.0)
-    clip_p, clip_c = engine.add_twist(parent, child, GEOMETRY, natural)
-    error = np.zeros(len(parent))
-    error[200:230] = np.radians(27.0)
-    bad_p, bad_c = engine.add_twist(clip_p, clip_c, GEOMETRY, error)
+    clip_p, clip_c = inject(parent, child, [(20, 229, -30.0), (230, len(parent) - 1, -27.0)])
+    bad_p, bad_c = inject(clip_p, clip_c, [(200, 229, 27.0)])
     result = refine(bad_p, bad_c)
     assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(200, 229)]
     assert [(iv.first, iv.held) for iv in result.intervals if not iv.corrected] == [(20, "unreturned")]
