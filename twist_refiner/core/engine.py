@@ -933,9 +933,10 @@ def hinge_problem(
     for name, rest in zip(chain.middle, geometry.middle_rest, strict=True):
         axis = Q.rotate(Q.conjugate(rest), geometry.axis)
         twists = np.abs(Q.twist_angle(rotations[name], axis))
-        if twists.max(initial=0.0) < HINGE_TWIST:  # so is the median: no need to find it
+        peak = float(twists.max(initial=0.0))
+        if peak < HINGE_TWIST:  # so is the median: no need to find it
             continue
-        twist, how = (float(np.max(twists)), "up to") if anywhere else (float(np.median(twists)), "median")
+        twist, how = (peak, "up to") if anywhere else (float(_median(twists)), "median")
         if twist >= HINGE_TWIST:
             return f'"{name}" twists about the chain axis ({how} {np.degrees(twist):.1f}°), so it is not a hinge here'
     return ""

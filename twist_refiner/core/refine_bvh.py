@@ -310,10 +310,9 @@ def refine_bvh(
     columns: list[int] = []
     if not detect_only:
         out = B.BVH(clip.joints, clip.frame_time, clip.motion.copy(), clip.source)
-        B.apply_pose_changes(
-            out, [B.PoseChange(rig.index(b), rig.rest[rig.index(b)], rotations[b], current[b]) for b in changed]
-        )
-        columns = [c for b in changed for c in out.rotation_columns(rig.index(b))]
+        changes = [B.PoseChange(i, rig.rest[i], rotations[b], current[b]) for b in changed for i in [rig.index(b)]]
+        B.apply_pose_changes(out, changes)
+        columns = [c for change in changes for c in out.rotation_columns(change.index)]
     flat = [iv for ivs in intervals.values() for iv in ivs]
     message, _largest = summary_message(flat, used, changed, time.perf_counter() - t0, detect_only)
     return BVHRefinement(used, intervals, changed, message, out, columns, clip, warnings)
