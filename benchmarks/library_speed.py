@@ -11,6 +11,8 @@ twist errors, as the tests draw them), every run exactly as a user starts it:
    1 and 2 in ROUNDS rounds: a Blender path run, then PAIRS pairs of BVH path runs at --jobs 1
    and 2 in turn, so that a drift of the machine's speed (here it can change a run by a quarter
    within minutes) falls on the runs compared alike; every ratio is printed, then their medians;
+   where this environment turns Python's bytecode cache off (PYTHONDONTWRITEBYTECODE), each
+   pair is also run with the cache on, as Python, pip and Blender have it by default;
 3. peak RSS of the batch process (`--jobs 1`) over the clips, and over the same clips listed
    REPEAT times (REPEAT folders of links, `--recursive`): memory must stay flat; then those files
    at `--jobs 2`, where a worker's start weighs less than on 98 clips;
@@ -59,11 +61,11 @@ def prepare(files: list[Path], folder: Path) -> None:
         B.write(folder / path.name, twisted, columns)
 
 
-def batch(args: list[str], out: Path, work: Path) -> tuple[dict, float]:
-    """Run the batch script; returns its report and the process's peak RSS (MB)."""
+def batch(args: list[str], out: Path, work: Path, env: dict | None = None) -> tuple[dict, float]:
+    """Run the batch script (in `env`, default this one); returns its report and the process's peak RSS (MB)."""
     report = work / f"{out.name}.json"
     command = [sys.executable, "twist_refiner/batch.py", "--", *args, "--output", str(out), "--report", str(report)]
-    proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     _, status, usage = os.wait4(proc.pid, 0)
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode not in (0, 1):
@@ -132,37 +134,56 @@ def rate(report: dict) -> float:
     return report["summary"]["files_per_second"]
 
 
+def settings(work: Path) -> dict[str, dict | None]:
+    """The environments the BVH path runs in: this one, and, where it turns Python's bytecode
+    cache off (`PYTHONDONTWRITEBYTECODE`, which no default Python, pip or Blender install sets),
+    one with the cache on (in the work folder), as on a user's machine: without it every worker
+    compiles the package again as it starts."""
+    if not os.environ.get("PYTHONDONTWRITEBYTECODE"):
+        return {"": None}
+    cached = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    cached["PYTHONPYCACHEPREFIX"] = str(work / "pycache")
+    return {", bytecode cache off (as here)": None, ", bytecode cache on": cached}
+
+
 def speed_rounds(clips: Path, work: Path, rounds: int, pairs: int) -> float:
     """`rounds` times: the Blender path once, then the BVH path at --jobs 1 and at --jobs 2 in turn,
-    `pairs` times; prints each run, the ratios (a round's BVH runs against its Blender run, each
-    --jobs 2 run against the --jobs 1 run before it) and their medians. Returns the BVH path's
-    peak RSS at --jobs 1 (MB)."""
-    print(f"{'round':<6} {'run':<28} {'wall s':>7} {'files/s':>8} {'peak RSS MB':>12}")
-    ratios, jobs, rss = [], [], 0.0
+    `pairs` times in each of `settings`; prints each run, the ratios (a round's BVH runs against its
+    Blender run, each --jobs 2 run against the --jobs 1 run before it) and their medians. Returns
+    the BVH path's peak RSS at --jobs 1 (MB)."""
+    print(f"{'round':<6} {'run':<52} {'wall s':>7} {'files/s':>8} {'peak RSS MB':>12}")
+    envs = settings(work)
+    ratios, jobs, rss = [], {label: [] for label in envs}, 0.0
     for k in range(rounds):
         blender, rss_blender = batch([str(clips), "--bvh-through-blender"], work / f"blender{k}", work)
         _show(k, "Blender path, --jobs 1", blender, rss_blender)
         shutil.rmtree(work / f"blender{k}", ignore_errors=True)
         for n in range(pairs):
-            one, rss = batch([str(clips)], work / f"direct1_{k}_{n}", work)
-            two, _ = batch([str(clips), "--jobs", "2"], work / f"direct2_{k}_{n}", work)
-            _show(k, "BVH path, --jobs 1", one, rss)
-            _show(k, "BVH path, --jobs 2", two, None)
-            same = digests(work / f"direct1_{k}_{n}") == digests(work / f"direct2_{k}_{n}")
-            ratios.append(rate(one) / rate(blender))
-            jobs.append(rate(two) / rate(one))
-            print(f"{'':<6} {ratios[-1]:.1f}x the Blender path; --jobs 2 {jobs[-1]:.2f}x --jobs 1; same files: {same}")
-            shutil.rmtree(work / f"direct2_{k}_{n}", ignore_errors=True)
-            if (k, n) != (0, 0):
-                shutil.rmtree(work / f"direct1_{k}_{n}", ignore_errors=True)
+            for label, env in envs.items():
+                one, rss = batch([str(clips)], work / f"direct1_{k}_{n}", work, env)
+                two, _ = batch([str(clips), "--jobs", "2"], work / f"direct2_{k}_{n}", work, env)
+                _show(k, f"BVH path, --jobs 1{label}", one, rss)
+                _show(k, f"BVH path, --jobs 2{label}", two, None)
+                same = digests(work / f"direct1_{k}_{n}") == digests(work / f"direct2_{k}_{n}")
+                if env is None:
+                    ratios.append(rate(one) / rate(blender))
+                jobs[label].append(rate(two) / rate(one))
+                print(
+                    f"{'':<6} {rate(one) / rate(blender):.1f}x the Blender path; --jobs 2 {jobs[label][-1]:.2f}x "
+                    f"--jobs 1; same files: {same}"
+                )
+                shutil.rmtree(work / f"direct2_{k}_{n}", ignore_errors=True)
+                if (k, n) != (0, 0) or env is not None:
+                    shutil.rmtree(work / f"direct1_{k}_{n}", ignore_errors=True)
     print(f"BVH path / Blender path at --jobs 1, median of {len(ratios)}: {np.median(ratios):.1f}x (goal 10x)")
-    print(f"BVH path --jobs 2 / --jobs 1, median of {len(jobs)}: {np.median(jobs):.2f}x (goal 1.8x)")
+    for label, found in jobs.items():
+        print(f"BVH path --jobs 2 / --jobs 1{label}, median of {len(found)}: {np.median(found):.2f}x (goal 1.8x)")
     return rss
 
 
 def _show(k: int, label: str, report: dict, rss: float | None) -> None:
     shown = f"{rss:12.0f}" if rss is not None else ""
-    print(f"{k + 1:<6} {label:<28} {report['summary']['wall_seconds']:7.1f} {rate(report):8.2f} {shown}")
+    print(f"{k + 1:<6} {label:<52} {report['summary']['wall_seconds']:7.1f} {rate(report):8.2f} {shown}")
 
 
 def main() -> int:

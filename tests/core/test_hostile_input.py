@@ -485,15 +485,14 @@ def test_a_file_that_takes_too_long_is_stopped_and_the_rest_of_its_share_goes_on
     assert records[1].error == "stopped: it took longer than --timeout 2 s"
 
 
-def test_a_worker_that_hangs_after_its_last_file_is_killed(tmp_path, monkeypatch):
-    monkeypatch.setattr(pool, "EXIT_GRACE", 1.0)
+def test_a_worker_that_hangs_after_its_last_file_is_killed_at_once(tmp_path):
     items = worker_items(tmp_path, ["a.bvh", "b.bvh"])
     command = [sys.executable, "-c", WORKER.format(repo=str(REPO), linger=3600), "--"]
     options = arguments.validate(arguments.build_parser().parse_args(["a.bvh", "-o", str(tmp_path)])).options
     t0 = time.monotonic()
     with time_limit(60):
         records = pool.run_parallel(items, options, 2, command, lambda i, r: None)
-    assert [r.status for r in records] == ["ok", "ok"] and time.monotonic() - t0 < 30
+    assert [r.status for r in records] == ["ok", "ok"] and time.monotonic() - t0 < 5
 
 
 def test_a_workers_crash_costs_its_file_and_the_other_worker_takes_the_rest(tmp_path):

@@ -33,8 +33,7 @@ WORKER_FLAG = "--twist-refiner-worker"
 """`batch.py -- --twist-refiner-worker JOB.json`: how the parent starts a worker (internal)."""
 
 EXIT_GRACE = 20.0
-"""Seconds a worker that has walked all its files gets to exit before it is killed
-(Blender's module can hang in its own teardown; nothing of the worker's is lost by then)."""
+"""Seconds a worker whose parent is gone gets to stop cleanly before it ends itself."""
 
 PARENT_POLL = 0.5
 """Seconds between a worker's checks that its parent is still there."""
@@ -100,14 +99,15 @@ class _Worker:
     timed_out: bool = False
 
     def watch(self, timeout: float | None) -> None:
-        """Kill a worker that has walked all its files and still has not exited, or that has
-        spent longer than `timeout` on one file."""
+        """Kill a worker that has walked all its files, or that has spent longer than `timeout` on one file.
+
+        Once a worker has written its last line, every file it took is written and recorded:
+        its exit (Blender's teardown, which can take long or hang) has nothing left to give."""
         if self.proc.poll() is not None:
             return
-        waited = time.monotonic() - self.since
-        if self.done and waited > EXIT_GRACE:
+        if self.done:
             self.proc.kill()
-        elif not self.done and timeout is not None and waited > timeout:
+        elif timeout is not None and time.monotonic() - self.since > timeout:
             self.timed_out = True
             self.proc.kill()
 
@@ -209,7 +209,7 @@ def run_parallel(
                 _look(batch, records, emit, timeout)
                 with contextlib.suppress(subprocess.TimeoutExpired):  # back at once when it ends
                     alive[0].proc.wait(timeout=WORKER_POLL)
-            todo = _settle(batch, items, records, emit, timeout, _claimed(workdir / CLAIMS))
+            todo = _settle(batch, items, records, emit, timeout, workdir / CLAIMS)
         return records
     except KeyboardInterrupt:
         for w in workers:
@@ -234,11 +234,14 @@ def _look(batch: list[_Worker], records: list, emit: Emit, timeout: float | None
         w.watch(timeout)
 
 
-def _settle(batch: list[_Worker], items: list[Item], records: list, emit: Emit, timeout, claimed: dict[int, int]):
+def _settle(batch: list[_Worker], items: list[Item], records: list, emit: Emit, timeout, claims: Path):
     """Record what the ended workers left undone; returns the files to give new workers (those
     nobody took because every worker left was stopped on a file that took too long)."""
     for w in batch:
         w.take_finished(records, emit)
+    if all(r is not None for r in records):
+        return []
+    claimed = _claimed(claims)
     for w in batch:
         mine = sorted(i for i, who in claimed.items() if who == w.who and records[i] is None)
         if w.timed_out and not mine:  # stopped while it started: the file it would have taken is the one stopped
