@@ -36,6 +36,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -61,17 +62,37 @@ def prepare(files: list[Path], folder: Path) -> None:
         B.write(folder / path.name, twisted, columns)
 
 
-def batch(args: list[str], out: Path, work: Path, env: dict | None = None) -> tuple[dict, float]:
-    """Run the batch script (in `env`, default this one); returns its report and the process's peak RSS (MB)."""
+class Run(NamedTuple):
+    report: dict
+    rss: float  # the batch process's peak RSS, MB
+    others: float | None  # CPU seconds other processes on this machine used meanwhile (None: not known here)
+
+
+def batch(args: list[str], out: Path, work: Path, env: dict | None = None) -> Run:
+    """Run the batch script (in `env`, default this one)."""
     report = work / f"{out.name}.json"
     command = [sys.executable, "twist_refiner/batch.py", "--", *args, "--output", str(out), "--report", str(report)]
+    before = machine_cpu()
     proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     _, status, usage = os.wait4(proc.pid, 0)
+    after = machine_cpu()
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode not in (0, 1):
         raise SystemExit(f"batch failed ({proc.returncode}): {proc.stderr.read().decode()[-2000:]}")
     proc.stderr.close()
-    return json.loads(report.read_text()), usage.ru_maxrss / 1024.0
+    others = None if before is None or after is None else after - before - usage.ru_utime - usage.ru_stime
+    return Run(json.loads(report.read_text()), usage.ru_maxrss / 1024.0, others)
+
+
+def machine_cpu() -> float | None:
+    """CPU seconds every process on this machine has used (Linux's /proc/stat), to tell a run that
+    shared the cores with other work; None where it cannot be read."""
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
+    except OSError:
+        return None
+    user, nice, system = (int(v) for v in fields[:3])
+    return (user + nice + system) / os.sysconf("SC_CLK_TCK")
 
 
 def digests(folder: Path) -> dict[str, str]:
@@ -151,39 +172,41 @@ def speed_rounds(clips: Path, work: Path, rounds: int, pairs: int) -> float:
     `pairs` times in each of `settings`; prints each run, the ratios (a round's BVH runs against its
     Blender run, each --jobs 2 run against the --jobs 1 run before it) and their medians. Returns
     the BVH path's peak RSS at --jobs 1 (MB)."""
-    print(f"{'round':<6} {'run':<52} {'wall s':>7} {'files/s':>8} {'peak RSS MB':>12}")
+    print(f"{'round':<6} {'run':<52} {'wall s':>7} {'files/s':>8} {'peak RSS MB':>12} {'others CPU s':>13}")
     envs = settings(work)
     ratios, jobs, rss = [], {label: [] for label in envs}, 0.0
     for k in range(rounds):
-        blender, rss_blender = batch([str(clips), "--bvh-through-blender"], work / f"blender{k}", work)
-        _show(k, "Blender path, --jobs 1", blender, rss_blender)
+        blender = batch([str(clips), "--bvh-through-blender"], work / f"blender{k}", work)
+        _show(k, "Blender path, --jobs 1", blender)
         shutil.rmtree(work / f"blender{k}", ignore_errors=True)
         for n in range(pairs):
-            for label, env in envs.items():
-                one, rss = batch([str(clips)], work / f"direct1_{k}_{n}", work, env)
-                two, _ = batch([str(clips), "--jobs", "2"], work / f"direct2_{k}_{n}", work, env)
-                _show(k, f"BVH path, --jobs 1{label}", one, rss)
-                _show(k, f"BVH path, --jobs 2{label}", two, None)
-                same = digests(work / f"direct1_{k}_{n}") == digests(work / f"direct2_{k}_{n}")
+            for e, (label, env) in enumerate(envs.items()):
+                first, second = work / f"direct1_{k}_{n}_{e}", work / f"direct2_{k}_{n}_{e}"
+                one = batch([str(clips)], first, work, env)
+                two = batch([str(clips), "--jobs", "2"], second, work, env)
+                _show(k, f"BVH path, --jobs 1{label}", one)
+                _show(k, f"BVH path, --jobs 2{label}", two)
+                same = digests(first) == digests(second)
+                speedup = rate(one.report) / rate(blender.report)
                 if env is None:
-                    ratios.append(rate(one) / rate(blender))
-                jobs[label].append(rate(two) / rate(one))
-                print(
-                    f"{'':<6} {rate(one) / rate(blender):.1f}x the Blender path; --jobs 2 {jobs[label][-1]:.2f}x "
-                    f"--jobs 1; same files: {same}"
-                )
-                shutil.rmtree(work / f"direct2_{k}_{n}", ignore_errors=True)
-                if (k, n) != (0, 0) or env is not None:
-                    shutil.rmtree(work / f"direct1_{k}_{n}", ignore_errors=True)
+                    ratios.append(speedup)
+                    rss = one.rss
+                jobs[label].append(rate(two.report) / rate(one.report))
+                gain = jobs[label][-1]
+                print(f"{'':<6} {speedup:.1f}x the Blender path; --jobs 2 {gain:.2f}x --jobs 1; same files: {same}")
+                shutil.rmtree(second, ignore_errors=True)
+                if (k, n, e) != (0, 0, 0):
+                    shutil.rmtree(first, ignore_errors=True)
     print(f"BVH path / Blender path at --jobs 1, median of {len(ratios)}: {np.median(ratios):.1f}x (goal 10x)")
     for label, found in jobs.items():
         print(f"BVH path --jobs 2 / --jobs 1{label}, median of {len(found)}: {np.median(found):.2f}x (goal 1.8x)")
     return rss
 
 
-def _show(k: int, label: str, report: dict, rss: float | None) -> None:
-    shown = f"{rss:12.0f}" if rss is not None else ""
-    print(f"{k + 1:<6} {label:<52} {report['summary']['wall_seconds']:7.1f} {rate(report):8.2f} {shown}")
+def _show(k: int, label: str, run: Run) -> None:
+    others = f"{run.others:13.2f}" if run.others is not None else ""
+    summary = run.report["summary"]
+    print(f"{k + 1:<6} {label:<52} {summary['wall_seconds']:7.1f} {rate(run.report):8.2f} {run.rss:12.0f} {others}")
 
 
 def main() -> int:
@@ -216,14 +239,15 @@ def main() -> int:
             (many / f"copy{k}").mkdir(parents=True)
             for p in clips.glob("*.bvh"):
                 (many / f"copy{k}" / p.name).symlink_to(p)
-        repeated, rss_many = batch([str(many), "--recursive"], work / "repeated", work)
+        repeated = batch([str(many), "--recursive"], work / "repeated", work)
+        listed = repeated.report["summary"]["files"]
         print(
-            f"peak RSS, --jobs 1: {rss1:.0f} MB for {len(files)} clips, {rss_many:.0f} MB for the same clips listed "
-            f"{args.repeat} times ({repeated['summary']['files']} files, {rate(repeated):.2f} files/s)"
+            f"peak RSS, --jobs 1: {rss1:.0f} MB for {len(files)} clips, {repeated.rss:.0f} MB for the same clips "
+            f"listed {args.repeat} times ({listed} files, {rate(repeated.report):.2f} files/s)"
         )
         shutil.rmtree(work / "repeated", ignore_errors=True)
-        both, _ = batch([str(many), "--recursive", "--jobs", "2"], work / "repeated", work)
-        gain = rate(both) / rate(repeated)
+        both = batch([str(many), "--recursive", "--jobs", "2"], work / "repeated", work).report
+        gain = rate(both) / rate(repeated.report)
         print(f"the same {both['summary']['files']} files at --jobs 2: {rate(both):.2f} files/s, {gain:.2f}x --jobs 1")
         shutil.rmtree(work / "repeated", ignore_errors=True)
 
@@ -234,7 +258,7 @@ def main() -> int:
             local = command_run([str(clips), "--output", str(work / "local")], env)
             remote = command_run([str(clips), "--output", str(work / "remote"), "--scheduler", address], env)
         same = digests(work / "local") == digests(work / "remote") and digests(work / "local") == digests(
-            work / "direct1_0_0"
+            work / "direct1_0_0_0"
         )
         print(
             f"twist-refiner, local --jobs 1: {len(files) / local:.2f} files/s; Dask, 2 workers on 127.0.0.1: "
