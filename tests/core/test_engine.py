@@ -436,3 +436,29 @@ def test_the_engines_median_is_numpys():
     for n in (1, 2, 3, 4, 17, 1000, 1001):
         for x in (rng.normal(size=(5, n)), rng.integers(0, 3, size=(5, n)).astype(float)):
             assert np.array_equal(engine._median(x), np.median(x, axis=-1)), n
+
+
+def _eased(n: int, first: int, frames: int, degrees: float) -> np.ndarray:
+    """Radians per sample: 0 before `first`, easing (cosine) to `degrees` over `frames` samples."""
+    t = np.clip((np.arange(n) - first) / frames, 0.0, 1.0)
+    return np.radians(degrees) * (0.5 - 0.5 * np.cos(np.pi * t))
+
+
+@pytest.mark.parametrize(("seed", "degrees", "frames"), [(18, 30.0, 8), (19, 20.0, 6)])
+def test_a_smooth_counter_twist_out_and_back_is_left_alone_beside_an_error(seed, degrees, frames):
+    # Solver output with 0.5° jitter on both bones: an intended counter-twist that eases out
+    # over a few frames and back 20 frames later breaks the motion nowhere, unlike an error's
+    # onset; measured against quiet steps outside it, its steps still look like a ramp's.
+    parent, child = limb_motion(4.0, 120.0, seed=seed)
+    rng = np.random.default_rng(seed)
+    parent, child = (
+        Q.multiply(q, Q.from_axis_angle(rng.normal(size=(len(q), 3)), np.radians(np.full(len(q), 0.5))))
+        for q in (parent, child)
+    )
+    natural = _eased(len(parent), 130, frames, degrees) - _eased(len(parent), 150, frames, degrees)
+    clip_p, clip_c = engine.add_twist(parent, child, GEOMETRY, natural)
+    bad_p, bad_c = inject(clip_p, clip_c, [(300, 312, -70.0)])
+    result = refine(bad_p, bad_c)
+    assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(300, 312)]
+    np.testing.assert_array_equal(result.parent[:290], bad_p[:290])
+    assert metrics.error_degrees(result.parent, clip_p).max() < 1.0

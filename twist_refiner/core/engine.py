@@ -360,9 +360,12 @@ class Jumps(NamedTuple):
     """Radians: the counter-twist of each step against its neighbours."""
     purity: np.ndarray
     """0-1: the share of what is unusual about the step that is counter-twist."""
+    sharp: np.ndarray
+    """Whether the step's counter-twist stands out from its immediate neighbours by more than the
+    threshold (before it is measured against the quiet steps around a ramp; see `_ramps`)."""
 
     def take(self, rows) -> Jumps:
-        return Jumps(self.steps[rows], self.sizes[rows], self.purity[rows])
+        return Jumps(self.steps[rows], self.sizes[rows], self.purity[rows], self.sharp[rows])
 
 
 class ChainJumps(NamedTuple):
@@ -407,6 +410,7 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     # Against the median of its neighbours, noise stays noise while a ramp's inside
     # does not stand out: this first reading is what local noise is measured on.
     first_reading = np.abs(local[0])
+    sharp = first_reading > tau
     first_noise = 1.4826 * _median(first_reading)
     _grow_ramps(counter, suspect, np.maximum(tau, NOISE_FACTOR * first_noise), limits.ramp)
     _remeasure_suspects((counter, common, other), local, suspect)
@@ -425,8 +429,8 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
         at, maybe = np.flatnonzero(found[k]), np.flatnonzero(weak[k])
         out.append(
             ChainJumps(
-                Jumps(at, jump[k, at], purity[k, at]),
-                Jumps(maybe, jump[k, maybe], purity[k, maybe]),
+                Jumps(at, jump[k, at], purity[k, at], sharp[k, at]),
+                Jumps(maybe, jump[k, maybe], purity[k, maybe], sharp[k, maybe]),
                 float(tolerance[k]),
             )
         )
@@ -684,7 +688,10 @@ def _ramps(jumps: Jumps) -> Ramps:
     A ramp changes pace smoothly; two neighbouring steps whose sizes differ by more than
     RAMP_RATIO are two events (one interval's return next to the next one's onset, or an
     error's onset beside a natural jump), and so are two that together turn more than
-    half a turn, which no single offset does.
+    half a turn, which no single offset does. An event none of whose steps is sharp is
+    dropped: an onset or return breaks the motion somewhere, while a smooth counter-twist
+    (intended motion) turns into jumps only when a nearby jump's ramp growth measures it
+    against quiet steps far outside it.
     """
     if not jumps.steps.size:
         return Ramps(jumps, [])
@@ -698,7 +705,12 @@ def _ramps(jumps: Jumps) -> Ramps:
     sizes = Q.wrap(np.add.reduceat(jumps.sizes, starts))
     purity = np.add.reduceat(jumps.purity * weight, starts) / np.maximum(np.add.reduceat(weight, starts), 1e-12)
     members = np.split(np.arange(jumps.steps.size), starts[1:])
-    return Ramps(Jumps(jumps.steps[starts], sizes, purity), members)
+    sharp = np.logical_or.reduceat(jumps.sharp, starts)
+    events = Jumps(jumps.steps[starts], sizes, purity, sharp)
+    if sharp.all():
+        return Ramps(events, members)
+    kept = np.flatnonzero(sharp)
+    return Ramps(events.take(kept), [members[k] for k in kept.tolist()])
 
 
 def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int, floor: float) -> tuple[np.ndarray, list[Interval]]:
