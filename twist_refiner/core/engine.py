@@ -465,11 +465,13 @@ def _stands_out(
     return ~burst | (np.abs(jump[rows, cols]) > LOCAL_FACTOR * local)
 
 
-def _quiet_neighbours(suspect: np.ndarray, rows: np.ndarray):
+def _quiet_neighbours(suspect: np.ndarray, rows: np.ndarray, own: bool = False):
     """The nearest quiet (not suspect) steps before and after each flat index in `rows`, in the same chain.
 
-    Returns (rows, before, after) as flat indices, keeping the rows that have a quiet step
-    in their chain; where one side has none, the other stands in for it.
+    With `own`, the rows are quiet steps themselves and each is measured against the quiet
+    steps beside it, not against itself. Returns (rows, before, after) as flat indices, keeping
+    the rows that have a quiet step in their chain; where one side has none, the other stands in
+    for it.
     """
     steps = suspect.shape[1]
     quiet = np.flatnonzero(~suspect)
@@ -478,10 +480,10 @@ def _quiet_neighbours(suspect: np.ndarray, rows: np.ndarray):
     pos = np.searchsorted(quiet, rows)
     # 0 <= pos <= quiet.size: each side needs one bound (np.clip costs ten times as much).
     before = quiet[np.maximum(pos - 1, 0)]
-    after = quiet[np.minimum(pos, quiet.size - 1)]
+    after = quiet[np.minimum(pos + 1 if own else pos, quiet.size - 1)]
     chain_of = rows // steps
-    before_ok = before // steps == chain_of
-    after_ok = after // steps == chain_of
+    before_ok = (before // steps == chain_of) & (before != rows)
+    after_ok = (after // steps == chain_of) & (after != rows)
     before = np.where(before_ok, before, after)
     after = np.where(after_ok, after, before)
     usable = before_ok | after_ok
@@ -502,8 +504,7 @@ def _grow_ramps(counter: np.ndarray, suspect: np.ndarray, threshold: np.ndarray,
         near[:, 1:] |= suspect[:, :-1]
         near[:, :-1] |= suspect[:, 1:]
         near &= ~suspect
-        trial = suspect | near
-        rows, before, after = _quiet_neighbours(trial, np.flatnonzero(near))
+        rows, before, after = _quiet_neighbours(suspect, np.flatnonzero(near), own=True)
         if not rows.size:
             return
         flat = counter.ravel()
