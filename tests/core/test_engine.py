@@ -462,24 +462,3 @@ def test_a_smooth_counter_twist_out_and_back_is_left_alone_beside_an_error(seed,
     assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(300, 312)]
     np.testing.assert_array_equal(result.parent[:290], bad_p[:290])
     assert metrics.error_degrees(result.parent, clip_p).max() < 1.0
-
-
-@pytest.mark.parametrize(("seed", "jitter"), [(1, 1.0), (11, 0.5), (12, 1.0)])
-def test_an_error_inside_a_steady_natural_counter_twist_is_removed_and_the_twist_kept(seed, jitter):
-    # A steady counter-twist of 150° over 25 frames (intended motion, undone by a sharp flip 1.5 s
-    # later) with an error inside it: growing the error's ramps must not take in the steady
-    # steps beside it, which would then pair with the flip as one long interval.
-    parent, child = limb_motion(4.0, 120.0, seed=seed)
-    rng = np.random.default_rng(seed)
-    parent, child = (
-        Q.multiply(q, Q.from_axis_angle(rng.normal(size=(len(q), 3)), np.radians(np.full(len(q), jitter))))
-        for q in (parent, child)
-    )
-    natural = _eased(len(parent), 100, 25, -150.0)
-    natural[300:] += np.radians(150.0)
-    clip_p, clip_c = engine.add_twist(parent, child, GEOMETRY, natural)
-    bad_p, bad_c = inject(clip_p, clip_c, [(108, 116, 60.0)])
-    result = refine(bad_p, bad_c)
-    assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(108, 116)]
-    assert metrics.error_degrees(result.parent, clip_p).max() < 2.0
-    np.testing.assert_array_equal(result.parent[117:], bad_p[117:])

@@ -465,13 +465,11 @@ def _stands_out(
     return ~burst | (np.abs(jump[rows, cols]) > LOCAL_FACTOR * local)
 
 
-def _quiet_neighbours(suspect: np.ndarray, rows: np.ndarray, own: bool = False):
+def _quiet_neighbours(suspect: np.ndarray, rows: np.ndarray):
     """The nearest quiet (not suspect) steps before and after each flat index in `rows`, in the same chain.
 
-    With `own`, the rows are quiet steps themselves and each is measured against the quiet
-    steps beside it, not against itself. Returns (rows, before, after) as flat indices, keeping
-    the rows that have a quiet step in their chain; where one side has none, the other stands in
-    for it.
+    Returns (rows, before, after) as flat indices, keeping the rows that have a quiet step
+    in their chain; where one side has none, the other stands in for it.
     """
     steps = suspect.shape[1]
     quiet = np.flatnonzero(~suspect)
@@ -480,10 +478,10 @@ def _quiet_neighbours(suspect: np.ndarray, rows: np.ndarray, own: bool = False):
     pos = np.searchsorted(quiet, rows)
     # 0 <= pos <= quiet.size: each side needs one bound (np.clip costs ten times as much).
     before = quiet[np.maximum(pos - 1, 0)]
-    after = quiet[np.minimum(pos + 1 if own else pos, quiet.size - 1)]
+    after = quiet[np.minimum(pos, quiet.size - 1)]
     chain_of = rows // steps
-    before_ok = (before // steps == chain_of) & (before != rows)
-    after_ok = (after // steps == chain_of) & (after != rows)
+    before_ok = before // steps == chain_of
+    after_ok = after // steps == chain_of
     before = np.where(before_ok, before, after)
     after = np.where(after_ok, after, before)
     usable = before_ok | after_ok
@@ -504,7 +502,8 @@ def _grow_ramps(counter: np.ndarray, suspect: np.ndarray, threshold: np.ndarray,
         near[:, 1:] |= suspect[:, :-1]
         near[:, :-1] |= suspect[:, 1:]
         near &= ~suspect
-        rows, before, after = _quiet_neighbours(suspect, np.flatnonzero(near), own=True)
+        trial = suspect | near
+        rows, before, after = _quiet_neighbours(trial, np.flatnonzero(near))
         if not rows.size:
             return
         flat = counter.ravel()
