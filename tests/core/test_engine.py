@@ -444,7 +444,7 @@ def _eased(n: int, first: int, frames: int, degrees: float) -> np.ndarray:
     return np.radians(degrees) * (0.5 - 0.5 * np.cos(np.pi * t))
 
 
-@pytest.mark.parametrize(("seed", "degrees", "frames"), [(18, 30.0, 8), (19, 20.0, 6)])
+@pytest.mark.parametrize(("seed", "degrees", "frames"), [(19, 20.0, 6), (26, 30.0, 8), (29, 30.0, 8)])
 def test_a_smooth_counter_twist_out_and_back_is_left_alone_beside_an_error(seed, degrees, frames):
     # Solver output with 0.5° jitter on both bones: an intended counter-twist that eases out
     # over a few frames and back 20 frames later breaks the motion nowhere, unlike an error's
