@@ -25,6 +25,7 @@ import contextlib
 import itertools
 import json
 import os
+import re
 import select
 import shlex
 import subprocess
@@ -40,6 +41,9 @@ from .binaries import TRACEBACK, Blender
 
 DRIVER = Path(__file__).with_name("window_driver.py")
 SCREEN = (1280, 800)
+XDOTOOL_ALIASES = {"alt": "Alt_L", "ctrl": "Control_L", "control": "Control_L", "meta": "Meta_L", "super": "Super_L",
+                   "shift": "Shift_L"}  # fmt: skip
+"""The names xdotool's `key` reads as other keys' names (its symbol_map, matched in any case)."""
 
 
 class WindowError(RuntimeError):
@@ -72,6 +76,7 @@ class WindowSession:
         self._shell: subprocess.Popen | None = None
         self._numbers = itertools.count()
         self._shots = itertools.count(1)
+        self._keycodes: dict[str, int] | None = None
 
     # --- start and stop -------------------------------------------------------------------
 
@@ -245,12 +250,26 @@ class WindowSession:
         self.settle(settle)
 
     def key(self, keys: str, at: Point | None = None, settle: float = 0.3) -> None:
-        """Press keys (xdotool names: "n", "ctrl+z") with the mouse at `at` (Blender sends keys to
-        the region under the mouse)."""
+        """Press keys (xdotool names: "n", "ctrl+z", "F3") with the mouse at `at` (Blender sends keys
+        to the region under the mouse), each as the keyboard's own key (see keycode)."""
         if at is not None:
             self.move(at)
-        self.xdotool("key", keys)
+        self.xdotool("key", "+".join(self.keycode(name) for name in keys.split("+")))
         self.settle(settle)
+
+    def keycode(self, name: str) -> str:
+        """The key that gives `name` with no modifier held, as xdotool reads a keycode (three digits,
+        since "9" would be the keysym 9); a name no key gives unmodified (a capital) stays a name.
+
+        By name, xdotool also holds the modifiers of the first rule of the key's type that leads to
+        the level holding the name. In xkeyboard-config 2.48 (Debian sid) the F-keys' type CTRL+ALT
+        has the rule map[Alt]= Level1 (2.42, trixie's, has none), so `xdotool key F3` there presses
+        Alt+F3, which Blender's F3 keymap items (alt off, not "any") ignore. A keycode is sent alone,
+        as a keyboard sends it."""
+        if self._keycodes is None:
+            self._keycodes = unmodified_keycodes(self.sh(f"xkbcomp -xkb {self.display} - 2>/dev/null"))
+        code = self._keycodes.get(XDOTOOL_ALIASES.get(name.lower(), name))
+        return name if code is None else f"{code:03d}"
 
     def settle(self, seconds: float) -> None:
         """Wait, then make one round trip to Blender: the events before it have been handled."""
@@ -344,6 +363,19 @@ class WindowSession:
             f" | pnmtopng > '{dest}'"
         )
         return dest
+
+
+def unmodified_keycodes(keymap: str) -> dict[str, int]:
+    """Keysym name -> keycode of the first key whose first level gives it, from `xkbcomp -xkb` text."""
+    keycodes, _, rest = keymap.partition("xkb_types")
+    codes = {name.strip(): int(code) for name, code in re.findall(r"<([^>]+)>\s*=\s*(\d+)\s*;", keycodes)}
+    symbols = rest.partition("xkb_symbols")[2].partition("xkb_geometry")[0]
+    found: dict[str, int] = {}
+    for name, body in re.findall(r"\bkey\s*<([^>]+)>\s*\{([^}]*)\}", symbols):
+        first = re.search(r"symbols\[Group1\]\s*=\s*\[\s*([^\s,\]]+)", body) or re.match(r"\s*\[\s*([^\s,\]]+)", body)
+        if first and name.strip() in codes:
+            found.setdefault(first.group(1), codes[name.strip()])
+    return found
 
 
 CURVES = """

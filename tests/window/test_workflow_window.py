@@ -173,22 +173,11 @@ def index_of(found: dict, bone: str) -> int:
     return next(i for i, iv in enumerate(found["intervals"]) if iv["bone"] == bone)
 
 
-F3_REACHES_SEARCH = ("4.",)
-"""Blender versions in whose window under Xvfb the F3 key opens menu search. Debian's 5.2.2 keeps
-F3 bound to wm.search_menu in its keymap, but the key pressed through xdotool opens nothing there
-(seen in a fresh factory session too), while the operator it runs does open the search."""
-
-
 def open_menu_search(s: WindowSession) -> None:
-    """Open menu search over the 3D Viewport: F3, or where F3 does not reach it (see above) the
-    operator F3 runs; the typing and Enter that follow are real keys either way."""
+    """Open menu search with its key, F3, over the 3D Viewport."""
     s.move(s.region_center("VIEW_3D", "WINDOW"))
     s.settle(0.5)
-    if s.version.startswith(F3_REACHES_SEARCH):
-        s.key("F3", settle=2.5)  # the first search builds its index
-    else:
-        s.call("import bpy\nwith override('VIEW_3D'):\n    bpy.ops.wm.search_menu('INVOKE_DEFAULT')")
-        s.settle(2.5)
+    s.key("F3", settle=2.5)  # the first search builds its index
 
 
 def scroll(s: WindowSession, space: str, clicks: int, down: bool = True) -> None:
