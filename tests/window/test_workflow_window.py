@@ -180,6 +180,22 @@ def open_menu_search(s: WindowSession) -> None:
     s.key("F3", settle=2.5)  # the first search builds its index
 
 
+def assert_f9_opens_a_panel(s: WindowSession) -> None:
+    """F9 over the Graph Editor shows the last operator's redo panel: a block of changed pixels
+    there, mostly filled and at least as large as its rows of settings (nothing else moves)."""
+    graph = s.region("GRAPH_EDITOR", "WINDOW")
+    s.move(s.region_center("GRAPH_EDITOR", "WINDOW"))
+    s.settle(0.5)
+    before = region_pixels(s, pixels(s, s.screenshot("before_f9")), graph)
+    s.key("F9", settle=0.8)
+    after = region_pixels(s, pixels(s, s.screenshot("redo_panel")), graph)
+    rows, cols = np.nonzero(np.abs(after.astype(int) - before.astype(int)).max(axis=-1) > 8)
+    assert rows.size, "F9 changed nothing in the Graph Editor"
+    height, width = rows.max() - rows.min() + 1, cols.max() - cols.min() + 1
+    filled = rows.size / (height * width)
+    assert height > 120 and width > 200 and filled > 0.5, f"F9 showed no redo panel: {width}x{height}, {filled:.0%}"
+
+
 def scroll(s: WindowSession, space: str, clicks: int, down: bool = True) -> None:
     """Turn the mouse wheel over an editor's sidebar."""
     s.move(s.region_center(space, "UI"))
@@ -319,8 +335,7 @@ def test_the_done_when_scenario(session: WindowSession) -> None:
     assert after[LONG[0].parent] < 1.0
     assert 0.3 * BLENDED[3] < after[BLENDED[0].parent] < 0.7 * BLENDED[3]
     assert after[IGNORED[0].parent] == pytest.approx(before[IGNORED[0].parent], abs=1e-3)
-    s.key("F9", at=s.region_center("GRAPH_EDITOR", "WINDOW"), settle=0.8)
-    s.screenshot("redo_panel")
+    assert_f9_opens_a_panel(s)
     s.key("Escape", settle=0.3)
 
     # 7. Save, reopen, compare with the original take (A/B), and back.
