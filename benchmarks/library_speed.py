@@ -11,8 +11,7 @@ twist errors, as the tests draw them), every run exactly as a user starts it:
    1 and 2 in ROUNDS rounds: a Blender path run, then PAIRS pairs of BVH path runs at --jobs 1
    and 2 in turn, so that a drift of the machine's speed (here it can change a run by a quarter
    within minutes) falls on the runs compared alike; every ratio is printed, then their medians;
-   where this environment turns Python's bytecode cache off (PYTHONDONTWRITEBYTECODE), each
-   pair is also run with the cache on, as Python, pip and Blender have it by default;
+   each run also prints the CPU time other processes on the machine used meanwhile;
 3. peak RSS of the batch process (`--jobs 1`) over the clips, and over the same clips listed
    REPEAT times (REPEAT folders of links, `--recursive`): memory must stay flat; then those files
    at `--jobs 2`, where a worker's start weighs less than on 98 clips;
@@ -68,12 +67,12 @@ class Run(NamedTuple):
     others: float | None  # CPU seconds other processes on this machine used meanwhile (None: not known here)
 
 
-def batch(args: list[str], out: Path, work: Path, env: dict | None = None) -> Run:
-    """Run the batch script (in `env`, default this one)."""
+def batch(args: list[str], out: Path, work: Path) -> Run:
+    """Run the batch script."""
     report = work / f"{out.name}.json"
     command = [sys.executable, "twist_refiner/batch.py", "--", *args, "--output", str(out), "--report", str(report)]
     before = machine_cpu()
-    proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(proc.pid, 0)
     after = machine_cpu()
     proc.returncode = os.waitstatus_to_exitcode(status)
@@ -155,58 +154,40 @@ def rate(report: dict) -> float:
     return report["summary"]["files_per_second"]
 
 
-def settings(work: Path) -> dict[str, dict | None]:
-    """The environments the BVH path runs in: this one, and, where it turns Python's bytecode
-    cache off (`PYTHONDONTWRITEBYTECODE`, which no default Python, pip or Blender install sets),
-    one with the cache on (in the work folder), as on a user's machine: without it every worker
-    compiles the package again as it starts."""
-    if not os.environ.get("PYTHONDONTWRITEBYTECODE"):
-        return {"": None}
-    cached = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
-    cached["PYTHONPYCACHEPREFIX"] = str(work / "pycache")
-    return {", bytecode cache off (as here)": None, ", bytecode cache on": cached}
-
-
 def speed_rounds(clips: Path, work: Path, rounds: int, pairs: int) -> float:
     """`rounds` times: the Blender path once, then the BVH path at --jobs 1 and at --jobs 2 in turn,
-    `pairs` times in each of `settings`; prints each run, the ratios (a round's BVH runs against its
-    Blender run, each --jobs 2 run against the --jobs 1 run before it) and their medians. Returns
-    the BVH path's peak RSS at --jobs 1 (MB)."""
-    print(f"{'round':<6} {'run':<52} {'wall s':>7} {'files/s':>8} {'peak RSS MB':>12} {'others CPU s':>13}")
-    envs = settings(work)
-    ratios, jobs, rss = [], {label: [] for label in envs}, 0.0
+    `pairs` times; prints each run, the ratios (a round's BVH runs against its Blender run, each
+    --jobs 2 run against the --jobs 1 run before it) and their medians. Returns the BVH path's
+    peak RSS at --jobs 1 (MB)."""
+    print(f"{'round':<6} {'run':<28} {'wall s':>7} {'files/s':>8} {'peak RSS MB':>12} {'others CPU s':>13}")
+    ratios, jobs, rss = [], [], 0.0
     for k in range(rounds):
         blender = batch([str(clips), "--bvh-through-blender"], work / f"blender{k}", work)
         _show(k, "Blender path, --jobs 1", blender)
         shutil.rmtree(work / f"blender{k}", ignore_errors=True)
         for n in range(pairs):
-            for e, (label, env) in enumerate(envs.items()):
-                first, second = work / f"direct1_{k}_{n}_{e}", work / f"direct2_{k}_{n}_{e}"
-                one = batch([str(clips)], first, work, env)
-                two = batch([str(clips), "--jobs", "2"], second, work, env)
-                _show(k, f"BVH path, --jobs 1{label}", one)
-                _show(k, f"BVH path, --jobs 2{label}", two)
-                same = digests(first) == digests(second)
-                speedup = rate(one.report) / rate(blender.report)
-                if env is None:
-                    ratios.append(speedup)
-                    rss = one.rss
-                jobs[label].append(rate(two.report) / rate(one.report))
-                gain = jobs[label][-1]
-                print(f"{'':<6} {speedup:.1f}x the Blender path; --jobs 2 {gain:.2f}x --jobs 1; same files: {same}")
-                shutil.rmtree(second, ignore_errors=True)
-                if (k, n, e) != (0, 0, 0):
-                    shutil.rmtree(first, ignore_errors=True)
+            first, second = work / f"direct1_{k}_{n}", work / f"direct2_{k}_{n}"
+            one = batch([str(clips)], first, work)
+            two = batch([str(clips), "--jobs", "2"], second, work)
+            _show(k, "BVH path, --jobs 1", one)
+            _show(k, "BVH path, --jobs 2", two)
+            same = digests(first) == digests(second)
+            ratios.append(rate(one.report) / rate(blender.report))
+            jobs.append(rate(two.report) / rate(one.report))
+            rss = one.rss
+            print(f"{'':<6} {ratios[-1]:.1f}x the Blender path; --jobs 2 {jobs[-1]:.2f}x --jobs 1; same files: {same}")
+            shutil.rmtree(second, ignore_errors=True)
+            if (k, n) != (0, 0):
+                shutil.rmtree(first, ignore_errors=True)
     print(f"BVH path / Blender path at --jobs 1, median of {len(ratios)}: {np.median(ratios):.1f}x (goal 10x)")
-    for label, found in jobs.items():
-        print(f"BVH path --jobs 2 / --jobs 1{label}, median of {len(found)}: {np.median(found):.2f}x (goal 1.8x)")
+    print(f"BVH path --jobs 2 / --jobs 1, median of {len(jobs)}: {np.median(jobs):.2f}x (goal 1.8x)")
     return rss
 
 
 def _show(k: int, label: str, run: Run) -> None:
     others = f"{run.others:13.2f}" if run.others is not None else ""
     summary = run.report["summary"]
-    print(f"{k + 1:<6} {label:<52} {summary['wall_seconds']:7.1f} {rate(run.report):8.2f} {run.rss:12.0f} {others}")
+    print(f"{k + 1:<6} {label:<28} {summary['wall_seconds']:7.1f} {rate(run.report):8.2f} {run.rss:12.0f} {others}")
 
 
 def main() -> int:
@@ -258,7 +239,7 @@ def main() -> int:
             local = command_run([str(clips), "--output", str(work / "local")], env)
             remote = command_run([str(clips), "--output", str(work / "remote"), "--scheduler", address], env)
         same = digests(work / "local") == digests(work / "remote") and digests(work / "local") == digests(
-            work / "direct1_0_0_0"
+            work / "direct1_0_0"
         )
         print(
             f"twist-refiner, local --jobs 1: {len(files) / local:.2f} files/s; Dask, 2 workers on 127.0.0.1: "

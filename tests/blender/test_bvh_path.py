@@ -9,8 +9,10 @@ rotations and intervals must agree.
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass
+from pathlib import Path
 
 import bpy
 import numpy as np
@@ -219,3 +221,27 @@ def test_the_batch_reads_bvh_without_blender_unless_asked_and_both_agree(cmu_cli
         assert direct["seconds"]["import"] < blender["seconds"]["import"]
         a, b = B.read(direct["output"]), B.read(blender["output"])
         assert np.abs(a.motion - b.motion).max() < 2e-3
+
+
+def _other_threads_cpu() -> int:
+    """Clock ticks used so far by this process's threads other than the main one (Linux)."""
+    total = 0
+    for task in Path(f"/proc/{os.getpid()}/task").iterdir():
+        if int(task.name) != os.getpid():
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+            total += int(fields[11]) + int(fields[12])  # utime, stime
+    return total
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc to read per-thread CPU")
+def test_the_bvh_path_keeps_to_one_core_in_blenders_python():
+    """With the numpy Blender 4.5 and 5.0 pin, a matrix-vector product goes to OpenBLAS, whose
+    second thread spins after each call: every process of a --jobs N run (or of a dataset
+    pipeline's own pool) would take two cores from the others."""
+    twisted, _errors, columns = sample.with_twist_errors(sample.walk(seconds=30.0), np.random.default_rng(0))
+    clip = B.parse(B.dumps(twisted, columns))
+    refine_bvh.refine_bvh(clip, name="warm-up")
+    before = _other_threads_cpu()
+    for _ in range(3):
+        refine_bvh.refine_bvh(clip, name="walk")
+    assert _other_threads_cpu() - before <= 2  # ticks of 10 ms: none but a stray one

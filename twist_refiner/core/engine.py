@@ -261,8 +261,8 @@ def paper_changes(parent: np.ndarray, child: np.ndarray, geometry: ChainGeometry
     v = Q.rotate(in_parent, geometry.grandchild_dir)
     e1 = Q.perpendicular(a)
     e2 = Q.cross(a, e1)
-    v_perp = v - (v @ a)[:, None] * a
-    psi = np.arctan2(v_perp @ e2, v_perp @ e1)
+    v_perp = v - Q.along(v, a)[:, None] * a
+    psi = np.arctan2(Q.along(v_perp, e2), Q.along(v_perp, e1))
     return Q.wrap(np.diff(theta_p)), Q.wrap(np.diff(psi))
 
 

@@ -41,6 +41,14 @@ def normalize_vector(v: np.ndarray) -> np.ndarray:
     return np.divide(v, n, out=np.zeros_like(v), where=n > _EPS)
 
 
+def along(v: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """v · axis for every vector of v (..., 3) and one axis (3,).
+
+    Written out rather than `v @ axis`: a matrix-vector product goes to BLAS, whose second thread
+    then spins after each call and takes the other core from a parallel run's other process."""
+    return v[..., 0] * axis[0] + v[..., 1] * axis[1] + v[..., 2] * axis[2]
+
+
 def conjugate(q: np.ndarray) -> np.ndarray:
     """Inverse of a unit quaternion."""
     q = np.asarray(q, dtype=float)
@@ -168,7 +176,7 @@ def twist_swing_angles(q: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.
     """
     q = np.asarray(q, dtype=float)
     axis = normalize_vector(axis)
-    proj = q[..., 1:] @ axis if axis.ndim == 1 else np.sum(q[..., 1:] * axis, axis=-1)
+    proj = along(q[..., 1:], axis) if axis.ndim == 1 else np.sum(q[..., 1:] * axis, axis=-1)
     return twist_swing_from_parts(q[..., 0], proj, np.einsum("...i,...i->...", q, q))
 
 
