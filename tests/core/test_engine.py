@@ -462,3 +462,27 @@ def test_a_smooth_counter_twist_out_and_back_is_left_alone_beside_an_error(seed,
     assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(300, 312)]
     np.testing.assert_array_equal(result.parent[:290], bad_p[:290])
     assert metrics.error_degrees(result.parent, clip_p).max() < 1.0
+
+
+def _swing(n: int, first: int, frames: int, pace: float) -> np.ndarray:
+    """Radians per sample: a counter-twist turning out at `pace` °/frame for `frames` frames and straight back."""
+    t = np.arange(n) - first
+    return np.radians(pace) * (np.clip(t, 0, frames) - np.clip(t - frames, 0, frames))
+
+
+@pytest.mark.parametrize(("seed", "frames", "pace"), [(0, 8, 10.0), (3, 6, 8.0), (7, 8, 6.0)])
+def test_a_counter_twist_that_swings_out_and_straight_back_is_left_alone_beside_an_error(seed, frames, pace):
+    # An intended counter-twist of 48-80° that ramps out and turns straight back holds no level:
+    # its ramps pair as an onset and a return, but an error shifts the twist and holds it.
+    parent, child = limb_motion(4.0, 120.0, seed=seed)
+    rng = np.random.default_rng(seed)
+    parent, child = (
+        Q.multiply(q, Q.from_axis_angle(rng.normal(size=(len(q), 3)), np.radians(np.full(len(q), 0.5))))
+        for q in (parent, child)
+    )
+    clip_p, clip_c = engine.add_twist(parent, child, GEOMETRY, _swing(len(parent), 130, frames, pace))
+    bad_p, bad_c = inject(clip_p, clip_c, [(300, 312, -70.0)])
+    result = refine(bad_p, bad_c)
+    assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(300, 312)]
+    np.testing.assert_array_equal(result.parent[:290], bad_p[:290])
+    assert metrics.error_degrees(result.parent, clip_p).max() < 1.0

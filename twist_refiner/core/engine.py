@@ -749,6 +749,8 @@ def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int, floor: floa
         purity = clear.events.purity.tolist() + weak.events.purity.tolist()
         peak = max(levels, key=abs)
         confidence = _confidence(purity[group.rows[0]], purity[group.rows[-1]], group.closing, peak, jumps.tolerance)
+        if len(group.rows) == 2 and _swings(*(every.steps[members[r]] for r in group.rows.tolist())):
+            confidence = 0.0
         if confidence < floor:
             # Flagged only: the offset as the onset left it, with nothing spread over it.
             intervals.append(_interval(starts[0], starts[-1] - 1, max(raw, key=abs), confidence, "low_confidence"))
@@ -762,6 +764,16 @@ def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int, floor: floa
         intervals.append(_interval(steps[0] + 1, steps[-1] + 1, size, 0.5 * purity, "unreturned"))
     intervals.sort(key=lambda iv: (iv.first, iv.last))
     return offset, intervals
+
+
+def _swings(onset: np.ndarray, back: np.ndarray) -> bool:
+    """Whether an onset and its return (their steps) are one swing out and back, not a level shift.
+
+    An error shifts the twist to a level and holds it until the return. A ramp that turns
+    straight into a ramp back holds no level: the twist eases out and back as intended
+    motion does (a single-step onset next to a single-step return is a one-frame error).
+    """
+    return (onset.size > 1 or back.size > 1) and int(back[0]) == int(onset[-1]) + 1
 
 
 def _confidence(onset: float, back: float, closing: float, peak: float, tolerance: float) -> float:
