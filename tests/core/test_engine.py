@@ -438,6 +438,16 @@ def test_the_engines_median_is_numpys():
             assert np.array_equal(engine._median(x), np.median(x, axis=-1)), n
 
 
+def _jittered_limb(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A limb's parent and child as solver output: 4 s at 120 fps with 0.5° jitter on both bones."""
+    parent, child = limb_motion(4.0, 120.0, seed=seed)
+    rng = np.random.default_rng(seed)
+    return tuple(
+        Q.multiply(q, Q.from_axis_angle(rng.normal(size=(len(q), 3)), np.radians(np.full(len(q), 0.5))))
+        for q in (parent, child)
+    )
+
+
 def _eased(n: int, first: int, frames: int, degrees: float) -> np.ndarray:
     """Radians per sample: 0 before `first`, easing (cosine) to `degrees` over `frames` samples."""
     t = np.clip((np.arange(n) - first) / frames, 0.0, 1.0)
@@ -446,15 +456,10 @@ def _eased(n: int, first: int, frames: int, degrees: float) -> np.ndarray:
 
 @pytest.mark.parametrize(("seed", "degrees", "frames"), [(19, 20.0, 6), (26, 30.0, 8), (29, 30.0, 8)])
 def test_a_smooth_counter_twist_out_and_back_is_left_alone_beside_an_error(seed, degrees, frames):
-    # Solver output with 0.5° jitter on both bones: an intended counter-twist that eases out
-    # over a few frames and back 20 frames later breaks the motion nowhere, unlike an error's
-    # onset; measured against quiet steps outside it, its steps still look like a ramp's.
-    parent, child = limb_motion(4.0, 120.0, seed=seed)
-    rng = np.random.default_rng(seed)
-    parent, child = (
-        Q.multiply(q, Q.from_axis_angle(rng.normal(size=(len(q), 3)), np.radians(np.full(len(q), 0.5))))
-        for q in (parent, child)
-    )
+    # An intended counter-twist that eases out over a few frames and back 20 frames later breaks
+    # the motion nowhere, unlike an error's onset; measured against quiet steps outside it, its
+    # steps still look like a ramp's.
+    parent, child = _jittered_limb(seed)
     natural = _eased(len(parent), 130, frames, degrees) - _eased(len(parent), 150, frames, degrees)
     clip_p, clip_c = engine.add_twist(parent, child, GEOMETRY, natural)
     bad_p, bad_c = inject(clip_p, clip_c, [(300, 312, -70.0)])
@@ -474,12 +479,7 @@ def _swing(n: int, first: int, frames: int, pace: float) -> np.ndarray:
 def test_a_counter_twist_that_swings_out_and_straight_back_is_left_alone_beside_an_error(seed, frames, pace):
     # An intended counter-twist of 48-80° that ramps out and turns straight back holds no level:
     # its ramps pair as an onset and a return, but an error shifts the twist and holds it.
-    parent, child = limb_motion(4.0, 120.0, seed=seed)
-    rng = np.random.default_rng(seed)
-    parent, child = (
-        Q.multiply(q, Q.from_axis_angle(rng.normal(size=(len(q), 3)), np.radians(np.full(len(q), 0.5))))
-        for q in (parent, child)
-    )
+    parent, child = _jittered_limb(seed)
     clip_p, clip_c = engine.add_twist(parent, child, GEOMETRY, _swing(len(parent), 130, frames, pace))
     bad_p, bad_c = inject(clip_p, clip_c, [(300, 312, -70.0)])
     result = refine(bad_p, bad_c)
