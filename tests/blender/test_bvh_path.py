@@ -4,7 +4,7 @@
 Blender's own importer is the reference: every clip is imported with `import_anim.bvh` and
 refined with `refine.refine_object` (what the button and the batch run), and the same file
 goes through `core.refine_bvh` with no Blender at all. Rest frames, pose rotations, refined
-rotations and intervals must agree.
+rotations and intervals must agree. In Blender's own Python, the BVH path keeps to one core.
 """
 
 from __future__ import annotations
