@@ -9,14 +9,17 @@ from __future__ import annotations
 
 import json
 import os
+import statistics
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
+from tests.core.helpers import twisted_walk_file
 from twist_refiner.core.chains import Chain
-from twist_refiner.pipeline import arguments, files, pool, report
+from twist_refiner.pipeline import arguments, cli, files, pool, report
 from twist_refiner.pipeline.files import Item
 
 
@@ -258,3 +261,27 @@ def test_a_workers_records_are_taken_once_each_as_its_lines_are_completed(tmp_pa
         f.write(line[1][10:] + line[2])
     worker.take_finished(records, lambda i, r: seen.append(i))
     assert seen == [0, 1, 2] and all(r is not None for r in records)
+
+
+def _exit_after_last_line(tmp_path: Path, n: int, item: Item, options: arguments.Options) -> float:
+    """Seconds between a real worker's last line (all its files written) and its exit."""
+    workdir = tmp_path / f"run{n}"
+    (workdir / pool.CLAIMS).mkdir(parents=True)
+    worker = pool._start(workdir, 1, [0], [item], options, cli.worker_command())
+    while b'"done"' not in (worker.partial.read_bytes() if worker.partial.exists() else b""):
+        assert worker.proc.poll() is None, worker.log.read_text()
+        time.sleep(0.0005)
+    seen = time.perf_counter()
+    worker.proc.wait(timeout=60)
+    return time.perf_counter() - seen
+
+
+def test_a_worker_ends_as_soon_as_its_last_file_is_written(tmp_path):
+    """The parent of a parallel run waits for its workers' exits, often as the run's last step: a
+    worker's exit does not wait for the interpreter to free its modules (some 20 ms)."""
+    clip = twisted_walk_file(tmp_path / "walk.bvh")
+    item = Item(str(clip), str(tmp_path / "out" / "walk.bvh"), "bvh")
+    options = parse(str(clip), "--output", str(tmp_path / "out")).options
+    waits = [_exit_after_last_line(tmp_path, n, item, options) for n in range(3)]
+    assert Path(item.output).is_file()
+    assert statistics.median(waits) < 0.008, waits

@@ -9,8 +9,10 @@ without Blender for every .bvh; .fbx and .blend files are reported as needing Bl
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 from . import bvh_direct, drive
 
@@ -21,10 +23,18 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def worker_command(items=None, options=None) -> list[str]:
     """This command in a new process of the same Python, with the same package (for any items)."""
-    code = (
-        f"import sys; sys.path.insert(0, {str(ROOT)!r}); from twist_refiner.pipeline import cli; sys.exit(cli.main())"
-    )
+    code = f"import sys; sys.path.insert(0, {str(ROOT)!r}); from twist_refiner.pipeline import cli; cli.worker_main()"
     return [sys.executable, "-c", code]
+
+
+def worker_main() -> NoReturn:
+    """A worker process: its job, then an exit without the interpreter's teardown. The parent
+    waits for that exit, often as the last thing of a run, and freeing the modules takes some
+    20 ms; by then every file and line the worker wrote is closed."""
+    status = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
 
 
 BACKEND = drive.Backend(bvh_direct.process, worker_command, None, "worker processes")
