@@ -3,8 +3,10 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from tests.core.helpers import GEOMETRY, inject, limb_motion
-from twist_refiner.core import engine, outcome, rate_advice
+from twist_refiner.core import engine, outcome, rate_advice, refine_bvh
 from twist_refiner.core.chains import Chain
 
 LIMITS = outcome.Limits(samples=480, max_len=48, seconds=2.0, fps=24.0, range_limited=False)
@@ -17,16 +19,16 @@ def test_statuses_have_labels_and_phrases() -> None:
 
 def test_a_correctable_interval_is_to_correct_then_corrected_unless_ignored() -> None:
     kw = {"limits": LIMITS}
-    assert outcome.classify(10, 20, True, ignored=False, detect_only=True, **kw).status == "to_correct"
-    assert outcome.classify(10, 20, True, ignored=False, detect_only=False, **kw).status == "corrected"
-    assert outcome.classify(10, 20, False, ignored=True, detect_only=False, **kw).status == "ignored"
+    assert outcome.classify(10, "", ignored=False, detect_only=True, **kw).status == "to_correct"
+    assert outcome.classify(10, "", ignored=False, detect_only=False, **kw).status == "corrected"
+    assert outcome.classify(10, "", ignored=True, detect_only=False, **kw).status == "ignored"
     floored = outcome.Limits(480, 48, 2.0, 24.0, range_limited=False, min_confidence=0.5)
-    low = outcome.classify(10, 20, False, ignored=False, detect_only=False, limits=floored, confidence=0.3)
+    low = outcome.classify(10, "low_confidence", ignored=False, detect_only=False, limits=floored, confidence=0.3)
     assert low.status == "low_confidence" and "0.30 is below Minimum Confidence 0.50" in low.reason
 
 
 def test_an_unreturned_jump_says_whether_it_is_too_long_or_cut_by_the_range() -> None:
-    middle = outcome.classify(200, 200, False, ignored=False, detect_only=False, limits=LIMITS)
+    middle = outcome.classify(200, "unreturned", ignored=False, detect_only=False, limits=LIMITS)
     assert middle.status == "too_long" and "Longest Interval (2 s = 48 frames at 24 fps)" in middle.reason
     assert outcome.unreturned(460, LIMITS).status == "range_edge"  # lasts to the action's end
     assert outcome.unreturned(10, LIMITS).status == "too_long"  # the whole action was read
@@ -35,6 +37,21 @@ def test_an_unreturned_jump_says_whether_it_is_too_long_or_cut_by_the_range() ->
     assert "widen the Frame Range to include its end" in outcome.unreturned(460, ranged).reason
     short = outcome.Limits(60, 48, 2.0, 24.0, range_limited=True)
     assert "before the start or after the end" in outcome.unreturned(30, short).reason
+
+
+def test_an_offset_that_ramps_in_and_returns_too_late_is_called_too_long_not_ignored() -> None:
+    """Onset and return over two and three frames, 3.3 s apart: the report, the results list and
+    the rate advice call both ends too long to correct; nobody ignored them."""
+    parent, child = limb_motion(8.0, 120.0, seed=3)
+    bad_p, bad_c = inject(parent, child, [(150, 550, 30.0), (151, 550, 60.0), (152, 549, 90.0)])
+    chain = Chain("p", "c")
+    _, results = engine.refine_chains({"p": bad_p, "c": bad_c}, [chain], {chain: GEOMETRY}, fps=120.0)
+    limits = outcome.Limits(len(parent), 240, 2.0, 120.0, range_limited=False)
+    rows = refine_bvh.frame_intervals(results, False, limits, np.arange(len(parent)) + 1)[chain]
+    assert [(r.frame_start, r.frame_end) for r in rows] == [(151, 153), (551, 552)]
+    assert [r.status for r in rows] == ["too_long", "too_long"] and not any(r.corrected for r in rows)
+    assert all("does not return within Longest Interval" in r.reason for r in rows)
+    assert rate_advice.too_long_count(results, limits) == 2
 
 
 def test_a_120_fps_take_read_at_24_fps_gets_the_rate_that_corrects_it() -> None:

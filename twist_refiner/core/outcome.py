@@ -84,26 +84,24 @@ def unreturned(first: int, limits: Limits) -> Outcome:
 
 def classify(
     first: int,
-    last: int,
-    correctable: bool,
+    held: str,
     *,
     ignored: bool,
     detect_only: bool,
     limits: Limits,
     confidence: float = 1.0,
 ) -> Outcome:
-    """The outcome of an engine interval (samples first..last) once the run is over."""
-    if ignored:
+    """The outcome of an engine interval starting at sample `first` once the run is over; `held`
+    is the engine's reason for leaving it uncorrected (`engine.HELD`, or "" when it corrects it)."""
+    if ignored or held == "kept":
         return Outcome("ignored", "ignored in the review: left as it is")
-    if not correctable and first == last:
+    if held == "unreturned":
         return unreturned(first, limits)
-    if not correctable and confidence < limits.min_confidence:
+    if held == "low_confidence":
         return Outcome(
             "low_confidence",
             f"confidence {confidence:.2f} is below Minimum Confidence {limits.min_confidence:.2f}: left as it is",
         )
-    if not correctable:
-        return Outcome("ignored", "left as it is")
     if detect_only:
         return Outcome("to_correct", "Refine Twist will correct it")
     return Outcome("corrected", "the offset was removed; the child keeps its global orientation")

@@ -24,7 +24,7 @@ def too_long_count(results: dict, limits: outcome.Limits) -> int:
         1
         for result in results.values()
         for iv in result.intervals
-        if not iv.corrected and iv.first == iv.last and outcome.unreturned(iv.first, limits).status == "too_long"
+        if iv.held == "unreturned" and outcome.unreturned(iv.first, limits).status == "too_long"
     )
 
 

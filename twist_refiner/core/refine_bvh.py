@@ -228,8 +228,7 @@ def frame_intervals(
             ignored = mask is not None and not mask[iv.first : iv.last + 1].all()
             what = partial.get((chain, k)) or outcome.classify(
                 iv.first,
-                iv.last,
-                iv.corrected,
+                iv.held,
                 ignored=ignored,
                 detect_only=detect_only,
                 limits=bounds,
