@@ -486,3 +486,21 @@ def test_a_counter_twist_that_swings_out_and_straight_back_is_left_alone_beside_
     assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(300, 312)]
     np.testing.assert_array_equal(result.parent[:290], bad_p[:290])
     assert metrics.error_degrees(result.parent, clip_p).max() < 1.0
+
+
+@pytest.mark.parametrize(("seed", "turn"), [(0, 20.0), (1, 24.0), (2, 24.0)])
+def test_an_error_whose_onset_step_holds_a_natural_twist_of_the_upper_limb_is_removed_at_30_fps(seed, turn):
+    # At 30 fps a step holds four times the motion of one at 120 fps: the upper limb's own twist
+    # of 20-24° on the error's onset step, in a fast swing, the lower limb not following, adds
+    # half of it to the onset's reading, so the return closes the onset only to within that half.
+    parent, child = limb_motion(4.0, 30.0, seed=seed)
+    frames = np.arange(len(parent))
+    swinging = Q.multiply(Q.from_axis_angle([1.0, 0.0, 0.0], np.radians(20.0) * frames), parent)
+    clip_p = Q.multiply(swinging, Q.from_axis_angle(AXIS, np.where(frames >= 60, np.radians(turn), 0.0)))
+    assert not refine(clip_p, child, fps=30.0).intervals
+    bad_p, bad_c = inject(clip_p, child, [(60, 70, 40.0)])
+    result = refine(bad_p, bad_c, fps=30.0)
+    assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(60, 70)]
+    assert metrics.error_degrees(result.parent, clip_p).max() < 0.2 * 40.0
+    kept = Q.angle_between(child_global(result.parent, result.child), child_global(bad_p, bad_c))
+    assert np.degrees(kept).max() < 1e-6

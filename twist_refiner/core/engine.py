@@ -363,9 +363,13 @@ class Jumps(NamedTuple):
     sharp: np.ndarray
     """Whether the step's counter-twist stands out from its immediate neighbours by more than the
     threshold (before it is measured against the quiet steps around a ramp; see `_ramps`)."""
+    slack: np.ndarray
+    """Radians: how far a limb's own twist on the step may have moved its size: half the step's
+    common twist beyond the chain's tolerance, as a twist of one bone alone moves the counter-twist
+    by half the common twist."""
 
     def take(self, rows) -> Jumps:
-        return Jumps(self.steps[rows], self.sizes[rows], self.purity[rows], self.sharp[rows])
+        return Jumps(self.steps[rows], self.sizes[rows], self.purity[rows], self.sharp[rows], self.slack[rows])
 
 
 class ChainJumps(NamedTuple):
@@ -422,6 +426,8 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     purity = np.abs(jump) / (np.abs(jump) + unusual + 1e-12)
     large = np.abs(jump) > tolerance[:, None]
     large[large] = _stands_out(jump, first_reading, np.nonzero(large), window, first_noise)
+    # Common twist within the tolerance is noise, not a limb twisting.
+    slack = 0.5 * np.maximum(0.0, np.abs(common_step) - tolerance[:, None])
     found = large & (purity > PURITY)
     weak = large & (purity > PARTNER_PURITY) & ~found
     out = []
@@ -429,8 +435,8 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
         at, maybe = np.flatnonzero(found[k]), np.flatnonzero(weak[k])
         out.append(
             ChainJumps(
-                Jumps(at, jump[k, at], purity[k, at], sharp[k, at]),
-                Jumps(maybe, jump[k, maybe], purity[k, maybe], sharp[k, maybe]),
+                Jumps(at, jump[k, at], purity[k, at], sharp[k, at], slack[k, at]),
+                Jumps(maybe, jump[k, maybe], purity[k, maybe], sharp[k, maybe], slack[k, maybe]),
                 float(tolerance[k]),
             )
         )
@@ -706,7 +712,7 @@ def _ramps(jumps: Jumps) -> Ramps:
     purity = np.add.reduceat(jumps.purity * weight, starts) / np.maximum(np.add.reduceat(weight, starts), 1e-12)
     members = np.split(np.arange(jumps.steps.size), starts[1:])
     sharp = np.logical_or.reduceat(jumps.sharp, starts)
-    events = Jumps(jumps.steps[starts], sizes, purity, sharp)
+    events = Jumps(jumps.steps[starts], sizes, purity, sharp, np.add.reduceat(jumps.slack, starts))
     if sharp.all():
         return Ramps(events, members)
     kept = np.flatnonzero(sharp)
@@ -747,8 +753,12 @@ def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int, floor: floa
             raw.append(_wrap_scalar(level))
         levels = [value - group.closing * (k + 1) / (n + 1) for k, value in enumerate(raw)]
         purity = clear.events.purity.tolist() + weak.events.purity.tolist()
+        slack = clear.events.slack.tolist() + weak.events.slack.tolist()
+        ends = group.rows[0], group.rows[-1]
         peak = max(levels, key=abs)
-        confidence = _confidence(purity[group.rows[0]], purity[group.rows[-1]], group.closing, peak, jumps.tolerance)
+        confidence = _confidence(
+            purity[ends[0]], purity[ends[1]], group.closing, slack[ends[0]] + slack[ends[1]], peak, jumps.tolerance
+        )
         if len(group.rows) == 2 and _swings(*(every.steps[members[r]] for r in group.rows.tolist())):
             confidence = 0.0
         if confidence < floor:
@@ -776,15 +786,19 @@ def _swings(onset: np.ndarray, back: np.ndarray) -> bool:
     return (onset.size > 1 or back.size > 1) and int(back[0]) == int(onset[-1]) + 1
 
 
-def _confidence(onset: float, back: float, closing: float, peak: float, tolerance: float) -> float:
+def _confidence(onset: float, back: float, closing: float, slack: float, peak: float, tolerance: float) -> float:
     """0-1: how sure an interval is an error, from the evidence on both sides of it.
 
     Both its onset and its return must be counter-twist (their purity: the weaker one
     counts), and the return must bring the offset back: the closing mismatch against what
-    `_pair_jumps` allows for this size, squared so that a small mismatch costs little.
+    `_pair_jumps` allows for this size, squared so that a small mismatch costs little. The
+    part of the mismatch that the ends' `slack` explains does not count: a limb twisting
+    alone on the onset's or the return's step moves that reading by half its common twist
+    (at 30 fps a step holds four times the motion of one at 120 fps).
     """
     allowed = max(tolerance, CLOSE_SHARE * abs(peak))
-    return min(onset, back) * max(0.0, 1.0 - (closing / allowed) ** 2)
+    mismatch = max(0.0, abs(closing) - slack)
+    return min(onset, back) * max(0.0, 1.0 - (mismatch / allowed) ** 2)
 
 
 def _interval(first: int, last: int, peak: float, confidence: float, held: str = "") -> Interval:
