@@ -31,7 +31,9 @@ def test_an_unreturned_jump_says_whether_it_is_too_long_or_cut_by_the_range() ->
     middle = outcome.classify(200, "unreturned", ignored=False, detect_only=False, limits=LIMITS)
     assert middle.status == "too_long" and "Longest Interval (2 s = 48 frames at 24 fps)" in middle.reason
     assert outcome.unreturned(460, LIMITS).status == "range_edge"  # lasts to the action's end
-    assert outcome.unreturned(10, LIMITS).status == "too_long"  # the whole action was read
+    # Near a whole action's start: capture may have begun with the roll already off.
+    start = outcome.unreturned(10, LIMITS)
+    assert start.status == "range_edge" and "return of an offset that began before the action" in start.reason
     ranged = outcome.Limits(480, 48, 2.0, 24.0, range_limited=True)
     assert "widen the Frame Range to include its start" in outcome.unreturned(10, ranged).reason
     assert "widen the Frame Range to include its end" in outcome.unreturned(460, ranged).reason
@@ -40,15 +42,15 @@ def test_an_unreturned_jump_says_whether_it_is_too_long_or_cut_by_the_range() ->
 
 
 def test_an_offset_that_ramps_in_and_returns_too_late_is_called_too_long_not_ignored() -> None:
-    """Onset and return over two and three frames, 3.3 s apart: the report, the results list and
+    """Onset and return over three and two frames, 3.3 s apart: the report, the results list and
     the rate advice call both ends too long to correct; nobody ignored them."""
-    parent, child = limb_motion(8.0, 120.0, seed=3)
-    bad_p, bad_c = inject(parent, child, [(150, 550, 30.0), (151, 550, 60.0), (152, 549, 90.0)])
+    parent, child = limb_motion(10.0, 120.0, seed=3)
+    bad_p, bad_c = inject(parent, child, [(300, 700, 30.0), (301, 700, 60.0), (302, 699, 90.0)])
     chain = Chain("p", "c")
     _, results = engine.refine_chains({"p": bad_p, "c": bad_c}, [chain], {chain: GEOMETRY}, fps=120.0)
     limits = outcome.Limits(len(parent), 240, 2.0, 120.0, range_limited=False)
     rows = refine_bvh.frame_intervals(results, False, limits, np.arange(len(parent)) + 1)[chain]
-    assert [(r.frame_start, r.frame_end) for r in rows] == [(151, 153), (551, 552)]
+    assert [(r.frame_start, r.frame_end) for r in rows] == [(301, 303), (701, 702)]
     assert [r.status for r in rows] == ["too_long", "too_long"] and not any(r.corrected for r in rows)
     assert all("does not return within Longest Interval" in r.reason for r in rows)
     assert rate_advice.too_long_count(results, limits) == 2

@@ -59,21 +59,29 @@ class Limits:
 
 
 def unreturned(first: int, limits: Limits) -> Outcome:
-    """An offset whose jump at sample `first` found no return: too long, or cut by the range's edge."""
+    """A jump at sample `first` that nothing pairs with: its other end lies beyond an edge of what
+    was read (every sample on that side is within Longest Interval, so the engine looked at all of
+    them), or further away than Longest Interval.
+
+    A jump near the start of a whole action is often a return: capture began while the roll was
+    already off (CMU 05_03's upper arm flips back at frames 54-64)."""
     to_end = first + limits.max_len >= limits.samples - 1
     to_start = first <= limits.max_len
-    if limits.range_limited and to_end and to_start:
-        return Outcome(
-            "range_edge",
-            "the offset's other end may lie before the start or after the end of the frame range; widen the Frame "
-            "Range to include it",
-        )
+    if to_end and to_start:
+        where = "frame range; widen the Frame Range to include it" if limits.range_limited else "action"
+        return Outcome("range_edge", f"the offset's other end may lie before the start or after the end of the {where}")
     if to_end:
         where = "frame range; widen the Frame Range to include its end" if limits.range_limited else "action"
         return Outcome("range_edge", f"the offset does not return before the end of the {where}")
     if to_start and limits.range_limited:
         return Outcome(
             "range_edge", "the offset may start before the frame range; widen the Frame Range to include its start"
+        )
+    if to_start:
+        return Outcome(
+            "range_edge",
+            "nothing before this jump pairs with it: it may be the return of an offset that began before the "
+            "action's first frame",
         )
     return Outcome(
         "too_long",
