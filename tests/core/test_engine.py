@@ -469,6 +469,30 @@ def test_a_smooth_counter_twist_out_and_back_is_left_alone_beside_an_error(seed,
     assert metrics.error_degrees(result.parent, clip_p).max() < 1.0
 
 
+def _steady(n: int, first: int, frames: int, pace: float) -> np.ndarray:
+    """Radians per sample: a counter-twist turning at `pace` °/frame for `frames` frames from `first`, then held."""
+    return np.radians(pace) * np.clip(np.arange(n) - first, 0, frames)
+
+
+@pytest.mark.parametrize(
+    ("seed", "pace", "frames", "flip"), [(0, -8.0, 20, 120.0), (3, 6.0, 25, -100.0), (4, -6.0, 25, 100.0)]
+)
+def test_a_steady_counter_twist_around_an_error_is_not_paired_with_a_later_flip(seed, pace, frames, flip):
+    # A steady counter-twist of 150-160° over 20-25 frames holds an error; the limb flips the
+    # other way 130 frames later and stays. Measured against quiet steps outside the stretch,
+    # its steps after the error's return look like a ramp that the flip closes; but it goes on
+    # at its pace before the error, which no onset does, so the frames around the error keep
+    # their pose.
+    parent, child = _jittered_limb(seed)
+    natural = _steady(len(parent), 100, frames, pace) + _steady(len(parent), 250, 6, flip / 6)
+    clip_p, clip_c = engine.add_twist(parent, child, GEOMETRY, natural)
+    bad_p, bad_c = inject(clip_p, clip_c, [(106, 113, -np.sign(pace) * 58.0)])
+    result = refine(bad_p, bad_c)
+    outside = np.ones(len(parent), dtype=bool)
+    outside[106:114] = False
+    assert metrics.error_degrees(result.parent[outside], clip_p[outside]).max() < 1.0
+
+
 def _swing(n: int, first: int, frames: int, pace: float) -> np.ndarray:
     """Radians per sample: a counter-twist turning out at `pace` °/frame for `frames` frames and straight back."""
     t = np.arange(n) - first

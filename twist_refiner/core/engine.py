@@ -367,9 +367,16 @@ class Jumps(NamedTuple):
     """Radians: how far a limb's own twist on the step may have moved its size: half the step's
     common twist beyond the chain's tolerance, as a twist of one bone alone moves the counter-twist
     by half the common twist."""
+    pace: np.ndarray
+    """Radians: the step's counter-twist as it is (for an event, the mean over its steps)."""
+    before: np.ndarray
+    """Radians: the median counter-twist of the RAMP steps before the step (NaN at the clip's start)."""
+    after: np.ndarray
+    """Radians: the median counter-twist of the RAMP steps after the step (for an event, after its
+    last step; NaN at the clip's end)."""
 
     def take(self, rows) -> Jumps:
-        return Jumps(self.steps[rows], self.sizes[rows], self.purity[rows], self.sharp[rows], self.slack[rows])
+        return Jumps(*(x[rows] for x in self))
 
 
 class ChainJumps(NamedTuple):
@@ -430,17 +437,50 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     slack = 0.5 * np.maximum(0.0, np.abs(common_step) - tolerance[:, None])
     found = large & (purity > PURITY)
     weak = large & (purity > PARTNER_PURITY) & ~found
+    before, after = _paces_beside(counter, np.nonzero(found | weak), limits.ramp)
+    beside = np.full((2, *counter.shape), np.nan)
+    beside[:, found | weak] = before, after
     out = []
     for k in range(chains):
         at, maybe = np.flatnonzero(found[k]), np.flatnonzero(weak[k])
         out.append(
             ChainJumps(
-                Jumps(at, jump[k, at], purity[k, at], sharp[k, at], slack[k, at]),
-                Jumps(maybe, jump[k, maybe], purity[k, maybe], sharp[k, maybe], slack[k, maybe]),
+                *(
+                    Jumps(
+                        rows,
+                        jump[k, rows],
+                        purity[k, rows],
+                        sharp[k, rows],
+                        slack[k, rows],
+                        counter[k, rows],
+                        *beside[:, k, rows],
+                    )
+                    for rows in (at, maybe)
+                ),
                 float(tolerance[k]),
             )
         )
     return out
+
+
+def _paces_beside(counter: np.ndarray, at: tuple[np.ndarray, np.ndarray], ramp: int) -> tuple[np.ndarray, np.ndarray]:
+    """The median counter-twist of the `ramp` steps before and after each step at (chain rows, step
+    columns), as they are; NaN where the clip ends within them.
+
+    The median of the motion beside a step, not its mean: one other jump among them (a short
+    error's return beside its onset) does not move it.
+    """
+    rows, cols = at
+    if not rows.size:
+        return np.zeros(0), np.zeros(0)
+    last = counter.shape[1] - 1
+    sides = []
+    for offsets in (np.arange(-ramp, 0), np.arange(1, ramp + 1)):
+        around = cols[:, None] + offsets
+        inside = (around >= 0) & (around <= last)
+        values = _median(counter[rows[:, None], np.minimum(np.maximum(around, 0), last)])
+        sides.append(np.where(inside.all(axis=1), values, np.nan))
+    return sides[0], sides[1]
 
 
 def _stands_out(
@@ -688,7 +728,7 @@ class Ramps(NamedTuple):
     """Per run, the indices of its jumps in the jump list it was made from."""
 
 
-def _ramps(jumps: Jumps) -> Ramps:
+def _ramps(jumps: Jumps, tolerance: float) -> Ramps:
     """`jumps` with each run of consecutive same-sign steps collapsed into one event.
 
     A ramp changes pace smoothly; two neighbouring steps whose sizes differ by more than
@@ -697,7 +737,11 @@ def _ramps(jumps: Jumps) -> Ramps:
     half a turn, which no single offset does. An event none of whose steps is sharp is
     dropped: an onset or return breaks the motion somewhere, while a smooth counter-twist
     (intended motion) turns into jumps only when a nearby jump's ramp growth measures it
-    against quiet steps far outside it.
+    against quiet steps far outside it. So is a ramp of several steps whose pace does not
+    stand out by `tolerance` from the counter-twist on both sides of it as it is: an onset
+    or return changes the pace against the motion before and after it, while a steady
+    counter-twist longer than a ramp goes on at its pace on one side at least (a one-step
+    event stands out from its neighbours already when it is sharp).
     """
     if not jumps.steps.size:
         return Ramps(jumps, [])
@@ -712,10 +756,17 @@ def _ramps(jumps: Jumps) -> Ramps:
     purity = np.add.reduceat(jumps.purity * weight, starts) / np.maximum(np.add.reduceat(weight, starts), 1e-12)
     members = np.split(np.arange(jumps.steps.size), starts[1:])
     sharp = np.logical_or.reduceat(jumps.sharp, starts)
-    events = Jumps(jumps.steps[starts], sizes, purity, sharp, np.add.reduceat(jumps.slack, starts))
-    if sharp.all():
+    ends = np.append(starts[1:], jumps.steps.size)
+    pace = np.add.reduceat(jumps.pace, starts) / (ends - starts)
+    slack = np.add.reduceat(jumps.slack, starts)
+    events = Jumps(jumps.steps[starts], sizes, purity, sharp, slack, pace, jumps.before[starts], jumps.after[ends - 1])
+    sign = np.sign(sizes)
+    with np.errstate(invalid="ignore"):  # NaN (the clip ends beside the event) compares False
+        steady = (sign * (pace - events.before) <= tolerance) | (sign * (pace - events.after) <= tolerance)
+    keep = sharp & ~(steady & (ends - starts > 1))
+    if keep.all():
         return Ramps(events, members)
-    kept = np.flatnonzero(sharp)
+    kept = np.flatnonzero(keep)
     return Ramps(events.take(kept), [members[k] for k in kept.tolist()])
 
 
@@ -734,7 +785,7 @@ def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int, floor: floa
     offset = np.zeros(samples)
     if jumps.clear.steps.size == 0:
         return offset, []
-    clear, weak = _ramps(jumps.clear), _ramps(jumps.weak)
+    clear, weak = _ramps(jumps.clear, jumps.tolerance), _ramps(jumps.weak, jumps.tolerance)
     groups, unpaired = _paired_groups(ChainJumps(clear.events, weak.events, jumps.tolerance), max_len)
     # Events index the clear ramps then the weak ones; members index the joined jump lists.
     every = Jumps(*(np.concatenate(pair) for pair in zip(jumps.clear, jumps.weak, strict=True)))
