@@ -437,9 +437,11 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     slack = 0.5 * np.maximum(0.0, np.abs(common_step) - tolerance[:, None])
     found = large & (purity > PURITY)
     weak = large & (purity > PARTNER_PURITY) & ~found
-    before, after = _paces_beside(counter, np.nonzero(found | weak), limits.ramp)
+    # Only ramps (a jump beside another) are measured against the motion beside them (`_ramps`).
+    jumped = found | weak
+    ramped = jumped & (np.pad(jumped[:, 1:], ((0, 0), (0, 1))) | np.pad(jumped[:, :-1], ((0, 0), (1, 0))))
     beside = np.full((2, *counter.shape), np.nan)
-    beside[:, found | weak] = before, after
+    beside[:, ramped] = _paces_beside(counter, np.nonzero(ramped), limits.ramp)
     out = []
     for k in range(chains):
         at, maybe = np.flatnonzero(found[k]), np.flatnonzero(weak[k])
