@@ -439,26 +439,20 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     weak = large & (purity > PARTNER_PURITY) & ~found
     # Only ramps (a jump beside another) are measured against the motion beside them (`_ramps`).
     jumped = found | weak
-    ramped = jumped & (np.pad(jumped[:, 1:], ((0, 0), (0, 1))) | np.pad(jumped[:, :-1], ((0, 0), (1, 0))))
-    beside = np.full((2, *counter.shape), np.nan)
-    beside[:, ramped] = _paces_beside(counter, np.nonzero(ramped), limits.ramp)
+    beside = np.zeros_like(jumped)
+    beside[:, 1:] |= jumped[:, :-1]
+    beside[:, :-1] |= jumped[:, 1:]
+    ramped = jumped & beside
+    before, after = np.full(counter.shape, np.nan), np.full(counter.shape, np.nan)
+    before[ramped], after[ramped] = _paces_beside(counter, np.nonzero(ramped), limits.ramp)
     out = []
     for k in range(chains):
         at, maybe = np.flatnonzero(found[k]), np.flatnonzero(weak[k])
+        rows = (jump[k], purity[k], sharp[k], slack[k], counter[k], before[k], after[k])
         out.append(
             ChainJumps(
-                *(
-                    Jumps(
-                        rows,
-                        jump[k, rows],
-                        purity[k, rows],
-                        sharp[k, rows],
-                        slack[k, rows],
-                        counter[k, rows],
-                        *beside[:, k, rows],
-                    )
-                    for rows in (at, maybe)
-                ),
+                Jumps(at, *(x[at] for x in rows)),
+                Jumps(maybe, *(x[maybe] for x in rows)),
                 float(tolerance[k]),
             )
         )
@@ -762,10 +756,12 @@ def _ramps(jumps: Jumps, tolerance: float) -> Ramps:
     pace = np.add.reduceat(jumps.pace, starts) / (ends - starts)
     slack = np.add.reduceat(jumps.slack, starts)
     events = Jumps(jumps.steps[starts], sizes, purity, sharp, slack, pace, jumps.before[starts], jumps.after[ends - 1])
-    sign = np.sign(sizes)
-    with np.errstate(invalid="ignore"):  # NaN (the clip ends beside the event) compares False
-        steady = (sign * (pace - events.before) <= tolerance) | (sign * (pace - events.after) <= tolerance)
-    keep = sharp & ~(steady & (ends - starts > 1))
+    keep, ramp = sharp, ends - starts > 1
+    if ramp.any():
+        sign = np.sign(sizes)
+        with np.errstate(invalid="ignore"):  # NaN (the clip ends beside the event) compares False
+            steady = (sign * (pace - events.before) <= tolerance) | (sign * (pace - events.after) <= tolerance)
+        keep = sharp & ~(steady & ramp)
     if keep.all():
         return Ramps(events, members)
     kept = np.flatnonzero(keep)
