@@ -77,13 +77,20 @@ def test_importer_mapping_inverts_exactly(import_bvh, cmu_clip):
 
 @pytest.mark.parametrize("name, seed", [("09_03", 1), ("09_08", 3)])
 def test_cmu_clips_come_back_refined(tmp_path, cmu_clip, name, seed):
+    from twist_refiner.pipeline import report as report_schema
+
     src = tmp_path / "in" / f"{name}.bvh"
     src.parent.mkdir()
     clean, twisted, errors = make_twisted(cmu_clip(name), src, seed)
     before = digest(src)
     out_dir, report = tmp_path / "out", tmp_path / "report.json"
+    # The paper's chains, pinned: by default the chains across the knees and elbows also correct
+    # the clip's own real errors, which this test, about the injected ones, does not count.
+    chains = detect_chains(B.bone_records(twisted)).chains
+    chains_file = tmp_path / "chains.json"
+    chains_file.write_text(json.dumps([report_schema.chain_to_json(c) for c in chains]))
 
-    result = run_batch(src, "--output", out_dir, "--report", report)
+    result = run_batch(src, "--output", out_dir, "--report", report, "--chains", chains_file)
     assert result.returncode == 0, result.stdout + result.stderr
     assert f"[1/1] {name}.bvh: " in result.stdout and "1 ok, 0 failed" in result.stdout
     assert digest(src) == before  # the input is never written
@@ -93,7 +100,6 @@ def test_cmu_clips_come_back_refined(tmp_path, cmu_clip, name, seed):
     worst = error_after(clean, refined, errors)
     assert max(worst.values()) < 1.0, worst
     # Through Blender the result is the engine's own on the file's rotations, to print precision.
-    chains = detect_chains(B.bone_records(twisted)).chains
     rotations = {n: twisted.local_rotations(twisted.index(n)) for c in chains for n in (c.parent, c.child)}
     expected, _ = engine.refine_chains(
         rotations, chains, {c: B.chain_geometry(twisted, c) for c in chains}, fps=twisted.fps
