@@ -759,8 +759,8 @@ def _ramps(jumps: Jumps, tolerance: float) -> Ramps:
     keep, ramp = sharp, ends - starts > 1
     if ramp.any():
         sign = np.sign(sizes)
-        with np.errstate(invalid="ignore"):  # NaN (the clip ends beside the event) compares False
-            steady = (sign * (pace - events.before) <= tolerance) | (sign * (pace - events.after) <= tolerance)
+        # NaN (the clip ends beside the event) compares False, quietly.
+        steady = (sign * (pace - events.before) <= tolerance) | (sign * (pace - events.after) <= tolerance)
         keep = sharp & ~(steady & ramp)
     if keep.all():
         return Ramps(events, members)
@@ -788,6 +788,9 @@ def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int, floor: floa
     # Events index the clear ramps then the weak ones; members index the joined jump lists.
     every = Jumps(*(np.concatenate(pair) for pair in zip(jumps.clear, jumps.weak, strict=True)))
     members = clear.members + [m + jumps.clear.steps.size for m in weak.members]
+    # Per event, as plain floats: a group reads only its two ends.
+    event_purity = clear.events.purity.tolist() + weak.events.purity.tolist()
+    event_slack = clear.events.slack.tolist() + weak.events.slack.tolist()
 
     intervals = []
     for group in groups:
@@ -801,13 +804,10 @@ def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int, floor: floa
             level += run_sizes[k]
             raw.append(_wrap_scalar(level))
         levels = [value - group.closing * (k + 1) / (n + 1) for k, value in enumerate(raw)]
-        purity = clear.events.purity.tolist() + weak.events.purity.tolist()
-        slack = clear.events.slack.tolist() + weak.events.slack.tolist()
-        ends = group.rows[0], group.rows[-1]
+        onset, back = int(group.rows[0]), int(group.rows[-1])
         peak = max(levels, key=abs)
-        confidence = _confidence(
-            purity[ends[0]], purity[ends[1]], group.closing, slack[ends[0]] + slack[ends[1]], peak, jumps.tolerance
-        )
+        slack = event_slack[onset] + event_slack[back]
+        confidence = _confidence(event_purity[onset], event_purity[back], group.closing, slack, peak, jumps.tolerance)
         if len(group.rows) == 2 and _swings(*(every.steps[members[r]] for r in group.rows.tolist())):
             confidence = 0.0
         if confidence < floor:
