@@ -9,7 +9,6 @@ without Blender for every .bvh; .fbx and .blend files are reported as needing Bl
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 from typing import NoReturn
@@ -28,13 +27,9 @@ def worker_command(items=None, options=None) -> list[str]:
 
 
 def worker_main() -> NoReturn:
-    """A worker process: its job, then an exit without the interpreter's teardown. The parent
-    waits for that exit, often as the last thing of a run, and freeing the modules takes some
-    20 ms; by then every file and line the worker wrote is closed."""
-    status = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(status)
+    """A worker process: its job, then its end without the interpreter's teardown, since the
+    parent waits for that end, often as the last thing of a run."""
+    drive.end_process(main())
 
 
 BACKEND = drive.Backend(bvh_direct.process, worker_command, None, "worker processes")

@@ -11,6 +11,7 @@ Blender version the report names.
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import sys
 import threading
@@ -18,6 +19,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NoReturn
 
 from . import arguments, files, pool, progress, report, steps
 from .arguments import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, Options
@@ -165,3 +167,13 @@ def no_traceback(call: Callable[[], int], prog: str) -> int:
     except Exception as exc:
         print(f"{prog}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return EXIT_FAILED
+
+
+def end_process(status: int) -> NoReturn:
+    """End this process with `status` once its output is flushed, without the interpreter's
+    teardown: everything the run wrote is closed by then, and the teardown takes time (freeing
+    the modules, some 20 ms) or, in Blender, can hang."""
+    with contextlib.suppress(Exception):
+        sys.stdout.flush()
+        sys.stderr.flush()
+    os._exit(status)

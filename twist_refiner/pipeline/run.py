@@ -9,8 +9,6 @@ way a `--python` script sets Blender's exit status), and `cli_command` for
 
 from __future__ import annotations
 
-import contextlib
-import os
 import shutil
 import sys
 from pathlib import Path
@@ -109,10 +107,7 @@ def exit_now(status: int) -> NoReturn:
     session = Path(bpy.app.tempdir)
     if session.name.startswith("blender_"):
         shutil.rmtree(session, ignore_errors=True)
-    with contextlib.suppress(Exception):
-        sys.stdout.flush()
-        sys.stderr.flush()
-    os._exit(status)
+    drive.end_process(status)
 
 
 def cli_command(argv: list[str]) -> int:
