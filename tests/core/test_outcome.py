@@ -52,7 +52,9 @@ def test_an_offset_that_ramps_in_and_returns_too_late_is_called_too_long_not_ign
     rows = refine_bvh.frame_intervals(results, False, limits, np.arange(len(parent)) + 1)[chain]
     assert [(r.frame_start, r.frame_end) for r in rows] == [(301, 303), (701, 702)]
     assert [r.status for r in rows] == ["too_long", "too_long"] and not any(r.corrected for r in rows)
-    assert all("does not return within Longest Interval" in r.reason for r in rows)
+    # Neither end is said to be the onset: the return row does not claim the offset never returns.
+    assert all("on either side pairs with this jump: the offset it starts or ends" in r.reason for r in rows)
+    assert not any("does not return" in r.reason for r in rows)
     assert rate_advice.too_long_count(results, limits) == 2
 
 

@@ -85,8 +85,9 @@ def unreturned(first: int, limits: Limits) -> Outcome:
         )
     return Outcome(
         "too_long",
-        f"the offset does not return within Longest Interval ({limits.seconds:.3g} s = "
-        f"{round(limits.seconds * limits.fps)} frames at {limits.fps:.4g} fps); only its first jump is shown",
+        f"nothing within Longest Interval ({limits.seconds:.3g} s = {round(limits.seconds * limits.fps)} frames at "
+        f"{limits.fps:.4g} fps) on either side pairs with this jump: the offset it starts or ends lasts longer; "
+        "only the jump is shown",
     )
 
 
