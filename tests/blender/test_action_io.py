@@ -165,8 +165,11 @@ def test_chain_geometry_follows_the_bone_heads(import_bvh, cmu_clip) -> None:
         assert np.allclose(geo.axis, expected, atol=1e-6)
         rel = (p.matrix_local.inverted() @ c.matrix_local).to_quaternion()
         assert np.degrees(Q.angle_between(geo.child_rest, np.array(rel))) < 1e-4
-    # LeftHand has no grandchild given: its own +Y.
-    assert np.allclose(rig.chain_geometry(obj.data, Chain("LeftForeArm", "LeftHand")).grandchild_dir, (0, 1, 0))
+    # LeftHand has several children (finger and thumb), so the paper's Z axis of its frame, the
+    # grandchild named or not; a forearm with no grandchild named, its own +Y.
+    for hand in (Chain("LeftForeArm", "LeftHand"), Chain("LeftForeArm", "LeftHand", "LeftFingerBase")):
+        assert np.allclose(rig.chain_geometry(obj.data, hand).grandchild_dir, (0, 0, 1))
+    assert np.allclose(rig.chain_geometry(obj.data, Chain("LeftArm", "LeftForeArm")).grandchild_dir, (0, 1, 0))
 
 
 def test_chain_axis_is_the_direction_to_the_child_not_the_tail(clean_file) -> None:

@@ -22,7 +22,7 @@ import pytest
 from tests.blender.helpers import REPO, SCRIPT, run_batch
 from tests.core.helpers import digest, motion_tokens
 from twist_refiner.core import bvh as B
-from twist_refiner.core import engine, sample, synthetic
+from twist_refiner.core import bvh_import, engine, sample, synthetic
 from twist_refiner.core import quaternion as Q
 from twist_refiner.core.chains import detect_chains
 
@@ -102,7 +102,7 @@ def test_cmu_clips_come_back_refined(tmp_path, cmu_clip, name, seed):
     # Through Blender the result is the engine's own on the file's rotations, to print precision.
     rotations = {n: twisted.local_rotations(twisted.index(n)) for c in chains for n in (c.parent, c.child)}
     expected, _ = engine.refine_chains(
-        rotations, chains, {c: B.chain_geometry(twisted, c) for c in chains}, fps=twisted.fps
+        rotations, chains, {c: bvh_import.joint_geometry(twisted, c) for c in chains}, fps=twisted.fps
     )
     for n, q in expected.items():
         assert np.degrees(Q.angle_between(q, refined.local_rotations(refined.index(n)))).max() < 1e-3, n

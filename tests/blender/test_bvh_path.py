@@ -19,19 +19,23 @@ import numpy as np
 import pytest
 
 from twist_refiner.core import bvh as B
-from twist_refiner.core import bvh_import, engine, refine_bvh, sample
+from twist_refiner.core import bvh_import, engine, experiment, refine_bvh, sample
 from twist_refiner.core import quaternion as Q
+from twist_refiner.core.chains import Chain
 
 TOLERANCE = 1e-4
 """Degrees. Beyond it, only the Blender path's own float32 rounding: its Euler keys (NATIVE) are
 converted in float32 and lose up to ~2e-3° near gimbal lock; its quaternion keys ~1e-5°."""
 
 
-def blender_path(import_bvh, path, mode: str, settings: engine.RefineSettings):
-    """Import with Blender's importer, refine the action, map it back into the file as the batch does."""
+def blender_path(import_bvh, path, mode: str, settings: engine.RefineSettings, chains: list[Chain] | None = None):
+    """Import with Blender's importer, refine the action (on `chains` stored with the armature, if
+    given), map it back into the file as the batch does."""
     from twist_refiner import action_data, anim_io, refine, rig_chains
 
     obj = import_bvh(path, rotate_mode=mode)
+    if chains is not None:
+        rig_chains.fill(obj.data, chains)
     clip = B.read(path)
     channels = anim_io.channels_for(obj)
     chains = rig_chains.chains_for_object(obj)
@@ -174,6 +178,72 @@ def test_both_paths_agree_on_every_cmu_clip_with_injected_errors(import_bvh, cmu
         f"{a.within} of {a.values} ({100 * a.within / a.values:.3f}%) within {TOLERANCE:g}°"
     )
     assert a.values > 0 and a.excess < TOLERANCE
+
+
+def branches_differently(clip: B.BVH, chain: Chain) -> bool:
+    """Whether Blender 4.2's importer gives the chain's child another rest frame (several children: bvh_import)."""
+    return bpy.app.version < (4, 5, 0) and len(clip.children(clip.index(chain.child))) > 1
+
+
+def test_the_experiments_geometry_is_blenders_for_every_default_chain(import_bvh, cmu_clip):
+    """The experiment's rest geometry (the paper's grandchild vector included: the hand's Z axis)
+    is what the Blender path reads from the armature Blender's importer made, chain by chain."""
+    from twist_refiner import rig
+
+    path = cmu_clip("05_13")
+    obj = import_bvh(path)
+    clip = B.read(path)
+    skel = experiment.bvh_skeleton(clip)
+    assert len(skel.order) == 14
+    for chain in skel.order:
+        if branches_differently(clip, chain):
+            continue
+        ours, blenders = skel.geometries[chain], rig.chain_geometry(obj.data, chain)
+        assert np.abs(ours.grandchild_dir - blenders.grandchild_dir).max() < 1e-5, chain.label
+        assert np.abs(ours.axis - blenders.axis).max() < 1e-5, chain.label
+        assert np.degrees(Q.angle_between(ours.child_rest, blenders.child_rest)) < 1e-4, chain.label
+        for a, b in zip(ours.middle_rest, blenders.middle_rest, strict=True):
+            assert np.degrees(Q.angle_between(a, b)) < 1e-4, chain.label
+
+
+PAPER = engine.RefineSettings(estimator="paper")
+PAPER_CLIPS = 12
+"""Clips of the paper-protocol comparison (sorted, from the first)."""
+
+
+@pytest.mark.cmu
+def test_the_experiment_and_both_paths_give_the_hands_chains_the_same_paper_intervals(import_bvh, cmu_dir, tmp_path):
+    """The paper's protocol (its injected errors, its parent-child chains pinned, its estimator) on
+    the forearm > hand chains, whose grandchild vector the experiment and the batch read differently
+    before: the experiment, Blender's importer with `refine_object`, and the BVH path list the same
+    intervals. (Other chains can differ by float32 rest matrices where the paper's azimuth is
+    ill-conditioned, a limb straight along the axis: README, Accuracy.)"""
+    if bpy.app.version < (4, 5, 0):
+        pytest.skip("Blender 4.2's importer gives a hand (several children) another rest frame (bvh_import)")
+    paths = sorted(cmu_dir.glob("*.bvh"))[:PAPER_CLIPS]
+    if not paths:
+        pytest.skip(f"the CMU clips are not at {cmu_dir}")
+    rng = np.random.default_rng(0)
+    found = 0
+    for path in paths:
+        clip = B.read(path)
+        # Without the T-pose frame Hahne's release adds: on its whole-pose jump the paper's flags
+        # hang on rounding (a twist step near 180°, limbs straight along the axis).
+        clip = B.BVH(clip.joints, clip.frame_time, clip.motion[1:].copy())
+        twisted, _errors, _columns = sample.with_twist_errors(clip, rng)
+        src = tmp_path / path.name
+        B.write(src, twisted)
+        skel = experiment.bvh_skeleton(twisted)
+        _x, results = engine.refine_chains(skel.rotations, skel.chains, skel.geometries, fps=skel.fps, settings=PAPER)
+        _chains, summary, _clip, _keyed = blender_path(import_bvh, src, "NATIVE", PAPER, skel.chains)
+        direct = refine_bvh.refine_bvh(B.read(src), PAPER, chains=skel.chains)
+        for chain in (c for c in skel.chains if len(twisted.children(twisted.index(c.child))) > 1):
+            ours = [(iv.first + 1, iv.last + 1) for iv in results[chain].intervals]
+            assert [(iv.frame_start, iv.frame_end) for iv in summary.intervals[chain]] == ours, (path.name, chain)
+            assert [(iv.frame_start, iv.frame_end) for iv in direct.intervals[chain]] == ours, (path.name, chain)
+            found += len(ours)
+        bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    assert found > 0
 
 
 def test_the_batch_reads_bvh_without_blender_unless_asked_and_both_agree(cmu_clip, tmp_path):

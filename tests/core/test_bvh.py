@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from tests.core.helpers import motion_tokens
 from twist_refiner.core import bvh as B
-from twist_refiner.core import motion_text, sample, synthetic
+from twist_refiner.core import bvh_import, motion_text, sample, synthetic
 from twist_refiner.core import quaternion as Q
 from twist_refiner.core.chains import Chain, detect_chains
 
@@ -154,7 +154,7 @@ def test_sample_motion_is_a_plausible_walk():
         assert np.ptp(angles) > 10
     for name in ("LeftArm", "LeftUpLeg"):
         i = clip.index(name)
-        axis = B.chain_geometry(clip, Chain(name, clip.joints[clip.children(i)[0]].name)).axis
+        axis = bvh_import.joint_geometry(clip, Chain(name, clip.joints[clip.children(i)[0]].name)).axis
         assert np.ptp(np.degrees(Q.twist_angle(clip.local_rotations(i), axis))) > 10
 
 
@@ -207,12 +207,12 @@ def test_injected_errors_change_only_the_returned_columns():
 
 def test_chain_geometry_in_bvh_frames():
     clip = sample.walk(seconds=0.1)
-    g = B.chain_geometry(clip, Chain("LeftArm", "LeftForeArm", "LeftHand"))
+    g = bvh_import.joint_geometry(clip, Chain("LeftArm", "LeftForeArm", "LeftHand"))
     assert g.axis == pytest.approx([1.0, 0.0, 0.0])
     assert g.child_rest == pytest.approx([1.0, 0.0, 0.0, 0.0])
     assert g.grandchild_dir == pytest.approx([1.0, 0.0, 0.0])
-    with pytest.raises(B.BVHError, match="not a child"):
-        B.chain_geometry(clip, Chain("LeftArm", "LeftHand"))
+    with pytest.raises(ValueError, match="is not below"):
+        bvh_import.joint_geometry(clip, Chain("LeftArm", "RightHand"))
 
 
 def test_pose_to_local_inverts_the_importers_mapping():

@@ -165,8 +165,9 @@ def test_an_error_across_the_elbow_of_a_real_clip_is_removed_with_the_hand_kept(
     assert all(refined[m] is bad[m] for m in chain.middle)
 
     # BVH joints share the world's axes at rest: the hand's orientation below the upper arm's
-    # parent is the product of the chain's local rotations.
+    # parent is the product of the chain's local rotations (the file's, from the pose rotations).
     def hand(rotations):
-        return functools.reduce(Q.multiply, (rotations[b] for b in chain.bones))
+        local = skel.local({b: rotations[b] for b in chain.bones})
+        return functools.reduce(Q.multiply, (local[b] for b in chain.bones))
 
     assert metrics.error_degrees(hand(refined), hand(bad)).max() < 1e-6

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from twist_refiner.core import bvh as B
-from twist_refiner.core import bvh_import, engine, refine_bvh, sample, synthetic
+from twist_refiner.core import bvh_import, engine, experiment, refine_bvh, rest, sample, synthetic
 from twist_refiner.core import quaternion as Q
 from twist_refiner.core.chains import Chain, detect_chains
 
@@ -85,7 +85,7 @@ def test_the_importers_frames_give_what_the_files_own_frames_give():
     chains = detect_chains(B.bone_records(twisted)).chains
     names = {n for c in chains for n in (c.parent, c.child)}
     rotations = {n: twisted.local_rotations(twisted.index(n)) for n in names}
-    geometries = {c: B.chain_geometry(twisted, c) for c in chains}
+    geometries = {c: bvh_import.joint_geometry(twisted, c) for c in chains}
     expected, results = engine.refine_chains(rotations, chains, geometries, fps=twisted.fps)
     for name in names:
         i = twisted.index(name)
@@ -161,3 +161,57 @@ def test_clips_of_one_skeleton_share_its_rig_and_another_skeleton_gets_its_own()
     fresh = refine_bvh.refine_bvh(second)
     assert reused.text == fresh.text and reused.intervals == fresh.intervals
     assert bvh_import.import_rig(second) is not rig
+
+
+PAPER = engine.RefineSettings(estimator="paper")
+
+
+@pytest.mark.parametrize("name", ["05_13", "02_01"])
+def test_the_experiment_and_the_batch_refine_the_papers_protocol_alike(cmu_clip, name):
+    """The paper's protocol (its errors, its parent-child chains, its estimator) gives the same
+    intervals and refined rotations in the experiment (BVH joint frames) as through the batch's
+    BVH path (the importer's frames), the hand's chains included."""
+    twisted, _errors, _columns = sample.with_twist_errors(B.read(cmu_clip(name)), np.random.default_rng(0))
+    skel = experiment.bvh_skeleton(twisted)
+    assert any(len(twisted.children(twisted.index(c.child))) > 1 for c in skel.chains)  # a hand chain
+    expected, results = engine.refine_chains(skel.rotations, skel.chains, skel.geometries, fps=skel.fps, settings=PAPER)
+    got = refine_bvh.refine_bvh(twisted, PAPER, chains=skel.chains)
+    assert {c: [(iv.first + 1, iv.last + 1) for iv in r.intervals] for c, r in results.items()} == {
+        c: [(iv.frame_start, iv.frame_end) for iv in ivs] for c, ivs in got.intervals.items()
+    }
+    for bone, rotations in skel.local(expected).items():
+        angle = np.degrees(Q.angle_between(got.clip.local_rotations(twisted.index(bone)), rotations))
+        assert angle.max() < 1e-6, bone
+
+
+def test_the_papers_grandchild_vector_is_the_papers_for_every_default_chain(cmu_clip):
+    """Eq. 10's b_GC in the file's joint frames: the hand (several children) gives its frame's Z
+    axis, as the paper takes; every other child the direction to its one child's head. The
+    experiment's geometry is the batch's own (`bvh_import.chain_geometry`) in the importer's frames."""
+    clip = B.read(cmu_clip("05_13"))
+    skel = experiment.bvh_skeleton(clip)
+    rig = bvh_import.import_rig(clip)
+    heads = B.rest_heads(clip)
+    hands = 0
+    for chain in skel.order:
+        b_gc = bvh_import.joint_geometry(clip, chain).grandchild_dir
+        child = clip.index(chain.child)
+        if len(clip.children(child)) > 1:
+            hands += 1
+            assert b_gc == pytest.approx([0.0, 0.0, 1.0], abs=1e-12), chain.label
+        else:
+            to_gc = heads[clip.index(chain.grandchild)] - heads[child]
+            assert b_gc == pytest.approx(to_gc / np.linalg.norm(to_gc), abs=1e-12), chain.label
+        in_bone_frame = Q.rotate(Q.conjugate(rig.rest[rig.index(chain.child)]), b_gc)
+        assert skel.geometries[chain].grandchild_dir == pytest.approx(in_bone_frame, abs=1e-12), chain.label
+    assert hands == 4  # both forearm chains and both chains across the elbow
+
+
+def test_a_child_with_several_children_reads_its_z_axis_whatever_grandchild_is_named():
+    def b_gc(grandchild, branches):
+        return rest.grandchild_direction(np.eye(3), np.zeros(3), grandchild, branches)
+
+    assert b_gc(np.array([0.0, 0.0, 5.0]), True) == pytest.approx([0, 0, 1])
+    assert b_gc(np.array([3.0, 0.0, 0.0]), False) == pytest.approx([1, 0, 0])
+    assert b_gc(np.zeros(3), False) == pytest.approx([0, 1, 0])  # no length: the child's own axis
+    assert b_gc(None, False) == pytest.approx([0, 1, 0])

@@ -24,7 +24,7 @@ import pytest
 from tests.realblender.binaries import Blender, blenders, require
 from tests.realblender.window import CURVES, WindowSession, installed_window
 from twist_refiner.core import bvh as B
-from twist_refiner.core import engine
+from twist_refiner.core import bvh_import, engine
 from twist_refiner.core.chains import Chain
 
 CLIP = "02_01"  # 344 frames of walking at 120 fps
@@ -91,7 +91,7 @@ with override("GRAPH_EDITOR"):
 def _inject(clip: B.BVH, chain: Chain, first: int, last: int, degrees: float) -> list[int]:
     """Twist the parent over Blender frames first..last (BVH frame = Blender frame - 1), the child
     counter-rotated; returns the motion columns that changed."""
-    geometry = B.chain_geometry(clip, chain)
+    geometry = bvh_import.joint_geometry(clip, chain)
     p, c = clip.index(chain.parent), clip.index(chain.child)
     offset = np.zeros(clip.frame_count)
     offset[first - 1 : last] = np.radians(degrees)

@@ -9,7 +9,6 @@ other token stay byte for byte.
 
 from __future__ import annotations
 
-import itertools
 import re
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
@@ -20,8 +19,6 @@ import numpy as np
 
 from . import motion_text
 from . import quaternion as Q
-from .chains import Chain
-from .engine import ChainGeometry
 
 
 class BVHError(ValueError):
@@ -496,36 +493,6 @@ def bone_records(bvh: BVH) -> list[tuple[str, str | None, np.ndarray]]:
     """(name, parent name, rest head) per joint, as `chains.detect_chains` takes them."""
     heads = rest_heads(bvh)
     return [(j.name, bvh.joints[j.parent].name if j.parent >= 0 else None, heads[i]) for i, j in enumerate(bvh.joints)]
-
-
-def chain_geometry(bvh: BVH, chain: Chain) -> ChainGeometry:
-    """Rest geometry of `chain` in BVH joint frames, which all share the world's axes at rest.
-
-    The twist axis is the offset of the bone below the parent (the child, or the first
-    middle bone of a chain across a hinge); every rest orientation is the identity; the
-    grandchild direction runs from the child's head to the grandchild's (or to the
-    child's End Site). Where the child branches (a hand) or that direction has no length,
-    the child frame's Z axis stands in for it, as the paper does for the hand.
-    """
-    path = [bvh.index(name) for name in chain.bones]
-    for above, below in itertools.pairwise(path):
-        if bvh.joints[below].parent != above:
-            raise BVHError(f"{bvh.joints[below].name!r} is not a child of {bvh.joints[above].name!r}")
-    child = path[-1]
-    axis = Q.normalize_vector(bvh.joints[path[1]].offset)
-    if np.linalg.norm(axis) == 0.0:
-        raise BVHError(f"{bvh.joints[path[1]].name!r} has a zero OFFSET, so the chain has no twist axis")
-    to_gc = np.zeros(3)
-    if chain.grandchild and len(bvh.children(child)) == 1:
-        to_gc = rest_heads(bvh)[bvh.index(chain.grandchild)] - rest_heads(bvh)[child]
-    elif not chain.grandchild and bvh.joints[child].end_site is not None:
-        to_gc = bvh.joints[child].end_site
-    gc = Q.normalize_vector(to_gc)
-    return ChainGeometry(
-        axis=axis,
-        grandchild_dir=gc if np.linalg.norm(gc) > 0 else np.array([0.0, 0.0, 1.0]),
-        middle_rest=tuple(Q.identity() for _ in chain.middle),
-    )
 
 
 def rest_rotations(matrix_local: np.ndarray) -> np.ndarray:

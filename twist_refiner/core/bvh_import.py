@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import bvh as B
+from . import quaternion as Q
+from . import rest as rest_geometry
 from .chains import BoneRecord, Chain
 from .engine import ChainGeometry
 
@@ -176,3 +178,53 @@ def pose_rotations(clip: B.BVH, rig: ImportedRig, indices: Sequence[int]) -> np.
     keys; both are this rotation. Raises BVHError unless each joint has three rotation channels.
     """
     return B.pose_from_local(rig.rest[list(indices)][:, None], clip.local_rotations_of(indices))
+
+
+def between(rig: ImportedRig, parent: int, child: int) -> list[int] | None:
+    """Bones strictly between `parent` and `child`, child-first; None when `child` is not below `parent`."""
+    out = []
+    bone = int(rig.parents[child])
+    while bone >= 0 and bone != parent:
+        out.append(bone)
+        bone = int(rig.parents[bone])
+    return out if bone >= 0 else None
+
+
+def chain_geometry(rig: ImportedRig, chain: Chain) -> ChainGeometry:
+    """The chain's rest geometry on the armature the importer makes, in its bone frames (the frames
+    `pose_rotations` are in), by `rest.chain_geometry`; ValueError with the reason when its bones
+    cannot give one."""
+    missing = [n for n in (chain.parent, chain.child, chain.grandchild) if n and n not in rig.names]
+    if missing:
+        raise ValueError("the armature has no bone named " + ", ".join(f'"{n}"' for n in missing))
+    if chain.parent == chain.child:
+        raise ValueError(f'"{chain.parent}" is both parent and child')
+    p, c = rig.index(chain.parent), rig.index(chain.child)
+    inside = between(rig, p, c)
+    if inside is None:
+        raise ValueError(f'"{chain.child}" is not below "{chain.parent}" in the hierarchy')
+    if chain.middle and tuple(rig.names[i] for i in inside[::-1]) != chain.middle:
+        raise ValueError("its middle bones are not the bones between parent and child")
+    g = rig.heads[rig.index(chain.grandchild)] if chain.grandchild else None
+    middle = tuple((rig.matrices[rig.index(m)], rig.heads[rig.index(m)]) for m in chain.middle)
+    branches = int(np.count_nonzero(rig.parents == c)) > 1
+    try:
+        return rest_geometry.chain_geometry(
+            chain, rig.matrices[p], rig.heads[p], rig.matrices[c], rig.heads[c], g, middle, child_branches=branches
+        )
+    except ValueError as exc:
+        raise ValueError(str(exc).removeprefix(f"Chain {chain.parent} > {chain.child}: ")) from None
+
+
+def joint_geometry(clip: B.BVH, chain: Chain) -> ChainGeometry:
+    """`chain_geometry` turned into the file's joint frames, for the file's own local rotations
+    (`BVH.local_rotations`): the same vectors, so the same rule, in frames that all share the
+    file's axes at rest (every rest orientation the identity). ValueError as chain_geometry."""
+    rig = import_rig(clip)
+    geometry = chain_geometry(rig, chain)
+    parent, child = rig.rest[rig.index(chain.parent)], rig.rest[rig.index(chain.child)]
+    return ChainGeometry(
+        axis=Q.rotate(parent, geometry.axis),
+        grandchild_dir=Q.rotate(child, geometry.grandchild_dir),
+        middle_rest=tuple(Q.identity() for _ in chain.middle),
+    )

@@ -28,7 +28,8 @@ class Chain:
     """A twist chain: the parent's twist is checked against the child's.
 
     grandchild is only needed by the `paper` estimator; None means "use the child's
-    own bone axis". middle: the bones between parent and child, root-first, for a chain
+    own bone axis", and a child with several children uses its Z axis whatever is named
+    (`rest.grandchild_direction`). middle: the bones between parent and child, root-first, for a chain
     across a hinge (upper arm > forearm > hand): they do not twist about the chain axis,
     are carried along and are never changed; the child takes the counter-twist.
     """

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from . import bvh as bvh_io
-from . import engine, metrics, synthetic
+from . import bvh_import, engine, metrics, synthetic
 from . import quaternion as Q
 from .chain_forms import choose_forms
 from .chains import Chain, detect_chains, with_hinges
@@ -51,9 +51,12 @@ PAPER_JOINTS = {
 
 @dataclass
 class Skeleton:
-    """What the experiment needs of a BVH clip: chains, their geometry, local rotations.
+    """What the experiment needs of a BVH clip: chains, their geometry, pose rotations.
 
-    chains: the parent-child chains; hinges: the chains across the elbow and knee.
+    chains: the parent-child chains; hinges: the chains across the elbow and knee. Geometry and
+    rotations are in the bone frames of the armature Blender's importer makes, as the batch
+    and the operator see the clip; rest: each bone's rest rotation (BVH axes) to turn them back
+    into the file's local rotations (`local`).
     """
 
     chains: list[Chain]
@@ -62,6 +65,7 @@ class Skeleton:
     fps: float
     hinges: list[Chain] = field(default_factory=list)
     name: str = ""
+    rest: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def order(self) -> list[Chain]:
@@ -77,6 +81,10 @@ class Skeleton:
     def samples(self) -> int:
         return next(iter(self.rotations.values())).shape[0]
 
+    def local(self, rotations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Pose rotations of the skeleton's bones as the file's local rotations (its joint frames)."""
+        return {b: bvh_io.local_from_pose(self.rest[b], q) for b, q in rotations.items()}
+
 
 def joint_type(name: str) -> str:
     """'LeftUpLeg' -> 'UpLeg': the joint type the paper reports per."""
@@ -87,13 +95,17 @@ def joint_type(name: str) -> str:
 
 
 def bvh_skeleton(clip: bvh_io.BVH, name: str = "") -> Skeleton:
-    """Chains found from the joint names, with rest geometry from the offsets."""
-    found = detect_chains(bvh_io.bone_records(clip))
+    """The clip as the batch's BVH path reads it (the armature Blender's importer makes): its chains,
+    their rest geometry and the pose rotations, so the experiment measures what a user's run gives."""
+    rig = bvh_import.import_rig(clip)
+    found = detect_chains(rig.bone_records())
     every = found.with_hinges()
-    geometries = {chain: bvh_io.chain_geometry(clip, chain) for chain in every}
+    geometries = {chain: bvh_import.chain_geometry(rig, chain) for chain in every}
     bones = sorted({b for c in every for b in c.bones})
-    rotations = {b: clip.local_rotations(clip.index(b)) for b in bones}
-    return Skeleton(list(found.chains), geometries, rotations, clip.fps, list(found.hinges), name)
+    indices = [rig.index(b) for b in bones]
+    rotations = dict(zip(bones, bvh_import.pose_rotations(clip, rig, indices), strict=True))
+    rest = dict(zip(bones, rig.rest[indices], strict=True))
+    return Skeleton(list(found.chains), geometries, rotations, clip.fps, list(found.hinges), name, rest)
 
 
 @dataclass
@@ -341,7 +353,8 @@ def check_event(skel: Skeleton, clip: bvh_io.BVH, parent: str, first: int, last:
     span = slice(max(first - 1, 0), last + 2)
     twist = np.degrees(_twists(skel, chain, refined)[0][span])
     moved = metrics.error_degrees(
-        global_rotation(clip, refined, chain.child)[span], global_rotation(clip, skel.rotations, chain.child)[span]
+        global_rotation(clip, skel.local(refined), chain.child)[span],
+        global_rotation(clip, skel.local(skel.rotations), chain.child)[span],
     )
     return EventCheck(
         bool(hits),

@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import bvh as B
-from . import engine, outcome, rate_advice, rest
+from . import engine, outcome, rate_advice
 from . import quaternion as Q
-from .bvh_import import ImportedRig, import_rig, pose_rotations
+from .bvh_import import ImportedRig, between, chain_geometry, import_rig, pose_rotations
 from .chain_forms import choose_forms
 from .chains import Chain, detect_chains
 from .text import plural
@@ -125,16 +125,6 @@ def detected_chains(clip: B.BVH, rig: ImportedRig | None = None) -> list[Chain]:
     return list(rig.derived.candidates)
 
 
-def _between(rig: ImportedRig, parent: int, child: int) -> list[int] | None:
-    """Bones strictly between `parent` and `child`; None when `child` is not below `parent`."""
-    out = []
-    bone = int(rig.parents[child])
-    while bone >= 0 and bone != parent:
-        out.append(bone)
-        bone = int(rig.parents[bone])
-    return out if bone >= 0 else None
-
-
 def _skip(chain: Chain, reason: str) -> str:
     return f"Skipped chain {chain.label}: {reason}"
 
@@ -143,28 +133,8 @@ def _geometry(rig: ImportedRig, chain: Chain) -> engine.ChainGeometry:
     """The chain's rest geometry, made once per rig; ValueError with the reason when its bones cannot give one."""
     made = rig.derived.geometries
     if chain not in made:
-        made[chain] = _made_geometry(rig, chain)
+        made[chain] = chain_geometry(rig, chain)
     return made[chain]
-
-
-def _made_geometry(rig: ImportedRig, chain: Chain) -> engine.ChainGeometry:
-    missing = [n for n in (chain.parent, chain.child, chain.grandchild) if n and n not in rig.names]
-    if missing:
-        raise ValueError("the armature has no bone named " + ", ".join(f'"{n}"' for n in missing))
-    if chain.parent == chain.child:
-        raise ValueError(f'"{chain.parent}" is both parent and child')
-    p, c = rig.index(chain.parent), rig.index(chain.child)
-    between = _between(rig, p, c)
-    if between is None:
-        raise ValueError(f'"{chain.child}" is not below "{chain.parent}" in the hierarchy')
-    if chain.middle and tuple(rig.names[i] for i in between[::-1]) != chain.middle:
-        raise ValueError("its middle bones are not the bones between parent and child")
-    g = rig.heads[rig.index(chain.grandchild)] if chain.grandchild else None
-    middle = tuple((rig.matrices[rig.index(m)], rig.heads[rig.index(m)]) for m in chain.middle)
-    try:
-        return rest.chain_geometry(chain, rig.matrices[p], rig.heads[p], rig.matrices[c], rig.heads[c], g, middle)
-    except ValueError as exc:
-        raise ValueError(str(exc).removeprefix(f"Chain {chain.parent} > {chain.child}: ")) from None
 
 
 def _usable(clip: B.BVH, rig: ImportedRig, chains: list[Chain], name: str, warnings: list[str]):
@@ -193,8 +163,8 @@ def _usable(clip: B.BVH, rig: ImportedRig, chains: list[Chain], name: str, warni
     kept = []
     for chain in used:
         # A chain across a hinge carries its middle bones along, rotating or not.
-        between = [] if chain.middle else _between(rig, rig.index(chain.parent), rig.index(chain.child))
-        moving = [i for i in between if rotates(i)]
+        inside = [] if chain.middle else between(rig, rig.index(chain.parent), rig.index(chain.child))
+        moving = [i for i in inside if rotates(i)]
         if moving:
             warnings.append(_skip(chain, ", ".join(f'"{rig.names[i]}"' for i in moving) + " between them rotates"))
         else:

@@ -5,7 +5,9 @@ Pose rotations are relative to each bone's rest orientation, so the twist axis a
 child's rest orientation come from the bones' rest rotations and heads. The axis is the
 direction to the child's head, not the bone's +Y: bones with several children or zero
 length (CMU Hips, Spine1, LeftHand) get a tail that does not point at the child. The
-Blender layer (`rig.py`) and the BVH path (`bvh_import.py`) both call `chain_geometry`.
+Blender layer (`rig.py`) and the BVH path (`bvh_import.py`) both call `chain_geometry`, and
+the experiment takes its geometry from the BVH path, so the paper's estimator reads the same
+vectors everywhere (`grandchild_direction`).
 """
 
 from __future__ import annotations
@@ -19,6 +21,30 @@ from .engine import ChainGeometry
 MIN_LENGTH = 1e-6
 """Bone heads closer than this (armature units) count as coinciding."""
 
+BONE_AXIS = np.array([0.0, 1.0, 0.0])
+"""A bone's own axis in its frame: head to tail."""
+
+BRANCHING_AXIS = np.array([0.0, 0.0, 1.0])
+"""The frame axis that stands in for the grandchild of a child with several children (a hand)."""
+
+
+def grandchild_direction(
+    child_rotation: np.ndarray, child_head: np.ndarray, grandchild_head: np.ndarray | None, branches: bool
+) -> np.ndarray:
+    """b_GC of the paper's estimator (Eq. 10), in the child's rest frame: the one rule.
+
+    A child with several children (the hand) has no one grandchild: its frame's Z axis, as the
+    paper takes for the hand. Otherwise the direction to the named grandchild's head; without
+    one, or where it starts at the child's head, the child's own bone axis.
+    """
+    if branches:
+        return BRANCHING_AXIS.copy()
+    if grandchild_head is not None:
+        to_gc = child_rotation.T @ (np.asarray(grandchild_head, dtype=float) - child_head)
+        if np.linalg.norm(to_gc) >= MIN_LENGTH:
+            return Q.normalize_vector(to_gc)
+    return BONE_AXIS.copy()
+
 
 def chain_geometry(
     chain: Chain,
@@ -28,11 +54,14 @@ def chain_geometry(
     child_head: np.ndarray,
     grandchild_head: np.ndarray | None = None,
     middle: tuple[tuple[np.ndarray, np.ndarray], ...] = (),
+    *,
+    child_branches: bool = False,
 ) -> ChainGeometry:
     """The geometry of `chain` from (3, 3) rest rotations and heads in one common space.
 
     middle: (rest rotation, head) of each middle bone of a chain across a hinge, root-first;
-    the twist axis then runs to the first middle bone's head.
+    the twist axis then runs to the first middle bone's head. child_branches: the child has
+    more than one child bone (see `grandchild_direction`).
 
     Raises ValueError when the child's head is at the parent's (no twist axis). Inverse
     rotations are transposes: np.linalg.inv goes through LAPACK, about a millisecond per
@@ -48,14 +77,9 @@ def chain_geometry(
             f'Chain {chain.parent} > {chain.child}: the head of "{below}" is at the head of '
             f'"{chain.parent}", so there is no twist axis; pick a child that starts away from the parent'
         )
-    grandchild_dir = np.array([0.0, 1.0, 0.0])
-    if grandchild_head is not None:
-        to_gc = c_rot.T @ (np.asarray(grandchild_head, dtype=float) - c_head)
-        if np.linalg.norm(to_gc) >= MIN_LENGTH:
-            grandchild_dir = Q.normalize_vector(to_gc)
     return ChainGeometry(
         axis=Q.normalize_vector(to_child),
         child_rest=Q.from_matrix(p_rot.T @ c_rot),
-        grandchild_dir=grandchild_dir,
+        grandchild_dir=grandchild_direction(c_rot, c_head, grandchild_head, child_branches),
         middle_rest=tuple(Q.from_matrix(p_rot.T @ np.asarray(rot, dtype=float)) for rot, _head in middle),
     )

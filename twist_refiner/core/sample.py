@@ -19,6 +19,7 @@ import numpy as np
 from . import bvh as B
 from . import quaternion as Q
 from .bvh import BVH, Joint
+from .bvh_import import joint_geometry
 from .chains import Chain, detect_chains
 from .synthetic import InjectedError, inject_level_shifts
 
@@ -214,7 +215,7 @@ def with_twist_errors(
     """
     if chains is None:
         chains = detect_chains(B.bone_records(clip)).chains
-    geometries = {c: B.chain_geometry(clip, c) for c in chains}
+    geometries = {c: joint_geometry(clip, c) for c in chains}
     names = sorted({n for c in chains for n in (c.parent, c.child)})
     rotations = {n: clip.local_rotations(clip.index(n)) for n in names}
     corrupted, errors = inject_level_shifts(rotations, chains, geometries, rng, **injection)
