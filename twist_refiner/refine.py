@@ -98,11 +98,13 @@ def refine_object(
     keep_original: bool = False,
     report: Callable[[set[str], str], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    candidates: list[Chain] | None = None,
 ) -> RefineSummary:
     """Detect (and unless `detect_only`, remove) twist errors in `obj`'s assigned action.
 
     `scene` gives the frame rate and ranges. chains: None for the armature's chain set; an
     automatic set takes, per limb with a hinge, the form the action supports (`chain_forms`).
+    candidates: that chain set (`rig_chains.chains_for_object(obj)`), if the caller has made it.
     Intervals below `settings.min_confidence` are flagged, not corrected (the engine's floor); a
     stored interval's Strength below 1 corrects it in part. With `keep_original`, the first run
     that changes keys keeps a copy of the action as it was (see `original`). Raises a TwistError
@@ -118,7 +120,7 @@ def refine_object(
             report({"WARNING"}, msg)
 
     automatic = chains is None and checks.is_armature(obj) and rig_chains.is_automatic(obj.data)
-    target = _validate(obj, scene, frame_range, chains)
+    target = _validate(obj, scene, frame_range, chains if chains is not None else candidates)
     _say_what_follows(target, warn)
     samples = _samples(target, _usable_chains(target, detect_only, warn, warnings), detect_only, warn)
     if automatic:

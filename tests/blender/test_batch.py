@@ -462,3 +462,40 @@ def test_accuracy_goals_hold_end_to_end_over_every_cmu_clip(tmp_path, cmu_dir):
     print(f"\nbatch end to end: {s}\ncollateral: {c}")
     assert s["fsr"] >= 99.5 and s["mae_after"] <= 1.0 and s["rmse_after"] <= 5.0, s
     assert c["p99"] <= 0.5 and c["max"] <= 5.0, c
+
+
+def test_a_file_through_blender_detects_its_automatic_chains_once(addon, cmu_clip, tmp_path, monkeypatch):
+    """The batch's job on a file through Blender detects the armature's automatic chains once
+    (the job hands them to `refine_object`), and its record is what the panel's own run on the
+    same import gives: the chains in the forms the action supports, the intervals, the message."""
+    import re
+
+    from twist_refiner import refine, rig_chains
+    from twist_refiner.pipeline import arguments, files, job
+    from twist_refiner.pipeline.report import IntervalRecord
+
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    twisted, _errors, columns = sample.with_twist_errors(B.read(cmu_clip("05_13")), np.random.default_rng(2))
+    B.write(inputs / "05_13.bvh", twisted, columns)
+    args = [str(inputs), "--output", str(tmp_path / "out"), "--bvh-through-blender"]
+    request = arguments.validate(arguments.build_parser().parse_args(args))
+    (item,) = files.collect(request.inputs, request.output_dir, request.recursive)
+    detected = []
+    detect = rig_chains.detect
+    monkeypatch.setattr(rig_chains, "detect", lambda armature: detected.append(armature.name) or detect(armature))
+    record = job.process(item, request.options)
+    assert record.status == "ok", record.error
+    assert len(detected) == 1
+    monkeypatch.undo()
+
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    assert bpy.ops.import_anim.bvh(filepath=item.input, update_scene_fps=True) == {"FINISHED"}
+    obj = bpy.context.active_object
+    summary = refine.refine_object(obj, scene=bpy.context.scene, settings=request.options.settings)
+    (entry,) = record.armatures
+    assert any(c.form == "hinge" for c in summary.chains) and entry.chains == summary.chains
+    assert entry.intervals == [IntervalRecord.from_interval(iv) for c in summary.chains for iv in summary.intervals[c]]
+    assert entry.intervals and entry.bones_changed == summary.bones_changed
+    seconds = r", \d+\.\d\d s"
+    assert re.sub(seconds, "", entry.message) == re.sub(seconds, "", summary.message)

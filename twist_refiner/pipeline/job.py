@@ -57,7 +57,9 @@ def _refine_armatures(
         action, _slot = anim_io.assigned_action(obj)
         entry = ArmatureRecord(obj.name, action.name, [float(v) for v in action.frame_range])
         record.armatures.append(entry)
-        chains = list(options.chains if options.chains is not None else rig_chains.chains_for_object(obj))
+        # The armature's own chains, detected once here and handed to the refine.
+        own = None if options.chains is not None else list(rig_chains.chains_for_object(obj))
+        chains = list(options.chains) if options.chains is not None else own
         if not chains:
             entry.skipped = steps.NO_CHAINS
             continue
@@ -72,6 +74,7 @@ def _refine_armatures(
                 chains=options.chains,
                 frame_range="ACTION",
                 detect_only=options.detect_only,
+                candidates=own,
             )
         except TwistError as exc:
             if len(armatures) == 1:
