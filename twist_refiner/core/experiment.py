@@ -85,6 +85,10 @@ class Skeleton:
         """Pose rotations of the skeleton's bones as the file's local rotations (its joint frames)."""
         return {b: bvh_io.local_from_pose(self.rest[b], q) for b, q in rotations.items()}
 
+    def pose(self, local: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The file's local rotations of the skeleton's bones as pose rotations (the inverse of `local`)."""
+        return {b: bvh_io.pose_from_local(self.rest[b], q) for b, q in local.items()}
+
 
 def joint_type(name: str) -> str:
     """'LeftUpLeg' -> 'UpLeg': the joint type the paper reports per."""
@@ -126,11 +130,12 @@ class Tally:
 
 
 def _child_axes(skel: Skeleton, chains: list[Chain]) -> dict[Chain, np.ndarray]:
-    """Each chain child's own bone axis, in its frame, for natural twist."""
+    """Each chain child's own bone axis, in its joint frame (the file's), for natural twist."""
     axes = {}
     for chain in chains:
         geom = skel.geometries[chain]
-        axes[chain] = geom.grandchild_dir if chain.grandchild is not None else geom.axis_in_child
+        axis = geom.grandchild_dir if chain.grandchild is not None else geom.axis_in_child
+        axes[chain] = Q.rotate(skel.rest[chain.child], axis)
     return axes
 
 
@@ -163,8 +168,10 @@ def _inject(skel: Skeleton, rng: np.random.Generator, protocol: str):
         raise ValueError(f"unknown protocol {protocol!r}")
     truth = skel.rotations
     if protocol.endswith("natural"):
+        # Drawn in the file's joint frames: its jitter is the same motion whatever frames the bones have.
         natural = _natural_chains(skel, protocol)
-        truth = synthetic.add_natural_motion(truth, natural, _child_axes(skel, natural), skel.fps, rng)
+        local = synthetic.add_natural_motion(skel.local(truth), natural, _child_axes(skel, natural), skel.fps, rng)
+        truth = skel.pose(local)
     targets = skel.hinges if protocol.startswith("hinge") else skel.chains
     corrupted, errors = synthetic.inject_level_shifts(truth, targets, skel.geometries, rng)
     return truth, corrupted, errors
