@@ -528,3 +528,22 @@ def test_an_error_whose_onset_step_holds_a_natural_twist_of_the_upper_limb_is_re
     assert metrics.error_degrees(result.parent, clip_p).max() < 0.2 * 40.0
     kept = Q.angle_between(child_global(result.parent, result.child), child_global(bad_p, bad_c))
     assert np.degrees(kept).max() < 1e-6
+
+
+@pytest.mark.parametrize(("seed", "swing"), [(0, 30.0), (2, 20.0), (2, 25.0), (3, 25.0)])
+def test_an_error_returning_just_before_the_next_ones_blurred_onset_is_paired_with_its_own_onset(seed, swing):
+    # At 30 fps: a -60° error, then six frames later a +60° one whose onset step also holds a
+    # 20-30° swing of the whole limb (the capture catching up), so that step is only weakly
+    # counter-twist. Read on clear jumps alone, the first error's return pairs with the second
+    # one's (a shorter span closing as well), the first onset is left alone, and the six clean
+    # frames between take the second error's offset.
+    parent, child = limb_motion(4.0, 30.0, seed=seed)
+    frames = np.arange(len(parent))
+    clip_p = Q.multiply(Q.from_axis_angle([1.0, 0.0, 0.0], np.where(frames >= 56, np.radians(swing), 0.0)), parent)
+    assert not refine(clip_p, child, fps=30.0).intervals
+    bad_p, bad_c = inject(clip_p, child, [(30, 49, -60.0), (56, 62, 60.0)])
+    result = refine(bad_p, bad_c, fps=30.0)
+    assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [(30, 49), (56, 62)]
+    assert metrics.error_degrees(result.parent, clip_p).max() < 0.2 * 60.0
+    kept = Q.angle_between(child_global(result.parent, result.child), child_global(bad_p, bad_c))
+    assert np.degrees(kept).max() < 1e-6

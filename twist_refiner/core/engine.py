@@ -680,13 +680,15 @@ class _Group(NamedTuple):
     closing: float
 
 
-def _paired_groups(jumps: ChainJumps, max_len: int) -> tuple[list[_Group], np.ndarray]:
+def _paired_groups(jumps: ChainJumps, max_len: int, floor: float) -> tuple[list[_Group], np.ndarray]:
     """The intervals' jump groups, and which clear jumps found no partner.
 
     Pairing goes from the largest jumps down (PAIRING_PASSES): a run of jumps must take
     every jump between its ends, so a small natural jump inside a large error would
     otherwise spoil that error's return. Jumps left alone by one pass join the next;
     intervals found in a later pass may lie inside earlier ones, and their offsets add.
+    Then a weak step may split a pair so that a clear jump left alone is explained too
+    (`_split_pairs`), and a weak step may partner a jump still alone (`_weak_partner`).
     """
     clear, weak = jumps.clear, jumps.weak
     groups: list[_Group] = []
@@ -701,10 +703,12 @@ def _paired_groups(jumps: ChainJumps, max_len: int) -> tuple[list[_Group], np.nd
                 members = rows[sub.first : sub.last + 1]
                 groups.append(_Group(members, sub.closing))
                 paired[members] = True
-    # Second chance: a weak step as the partner of a jump left alone. Weak steps are
-    # appended after the clear ones, so a group lists indices into the joined arrays.
-    spans = [(clear.steps[g.rows[0]], clear.steps[g.rows[-1]]) for g in groups]
+    # Weak steps are appended after the clear ones, so a group lists indices into the
+    # joined arrays.
     taken = np.zeros(weak.steps.size, dtype=bool)
+    _split_pairs(groups, paired, taken, jumps, max_len, floor)
+    steps = np.concatenate((clear.steps, weak.steps))
+    spans = [(steps[g.rows[0]], steps[g.rows[-1]]) for g in groups]
     for k in np.flatnonzero(~paired).tolist():
         r = _weak_partner(k, jumps, spans, taken, max_len)
         if r is not None:
@@ -713,6 +717,78 @@ def _paired_groups(jumps: ChainJumps, max_len: int) -> tuple[list[_Group], np.nd
             groups.append(_Group(np.array(rows), _wrap_scalar(clear.sizes[k] + weak.sizes[r])))
             spans.append(tuple(sorted((clear.steps[k], weak.steps[r]))))
     return groups, ~paired
+
+
+def _closes(onset: float, back: float, tolerance: float) -> bool:
+    """Whether `back` returns `onset` as a closing jump must (within max(tolerance, CLOSE_SHARE x |onset|))."""
+    return abs(_wrap_scalar(onset + back)) < max(tolerance, CLOSE_SHARE * abs(onset))
+
+
+def _split_pairs(groups: list[_Group], paired: np.ndarray, taken: np.ndarray, jumps: ChainJumps, max_len: int, floor):
+    """Split pairs in two (in place, marking what they take) where a weak step lets a lone clear jump be explained.
+
+    Pairing reads clear jumps only. Where one error's return comes shortly before the next
+    error's onset and motion on that onset's step leaves it only weakly counter-twist, the
+    first error's return pairs with the second's return and the first onset is left alone. So
+    when a lone clear jump just before a pair is returned by the pair's onset (or one just after
+    returns the pair's return), and a weak step inside the pair makes the other end close, the
+    pair becomes those two intervals. Only a pair whose confidence clears the `floor` is split:
+    a weak step does not turn an interval flagged for review into corrections.
+    """
+    clear = jumps.clear
+    onsets, returns = {}, {}
+    for g, group in enumerate(groups):
+        rows = group.rows.tolist()
+        if len(rows) == 2 and rows[1] == rows[0] + 1 < clear.steps.size:  # two clear jumps, none between
+            onsets[rows[0]], returns[rows[1]] = g, g
+    split = set()
+    for k in np.flatnonzero(~paired).tolist():
+        for g, before in ((onsets.get(k + 1), True), (returns.get(k - 1), False)):
+            if g is None or g in split:
+                continue
+            halves = _halves(k, groups[g], before, jumps, taken, max_len, floor)
+            if halves is not None:
+                split.add(g)
+                groups += halves.groups
+                taken[halves.weak] = paired[k] = True
+                break
+    groups[:] = [group for g, group in enumerate(groups) if g not in split]
+
+
+class _Halves(NamedTuple):
+    """A pair split in two by `_halves`: the two groups, and the weak step (its index among the weak ones)."""
+
+    groups: list[_Group]
+    weak: int
+
+
+def _halves(k: int, group: _Group, before: bool, jumps: ChainJumps, taken: np.ndarray, max_len: int, floor):
+    """What lone clear jump k (just `before` the pair, or just after it) and a weak step inside the
+    pair make of it, or None (see `_split_pairs`)."""
+    clear, weak, tolerance = jumps.clear, jumps.weak, jumps.tolerance
+    first, last = group.rows.tolist()
+    near, far = (first, last) if before else (last, first)
+    size = clear.sizes.tolist()
+    if abs(int(clear.steps[k]) - int(clear.steps[near])) > max_len:
+        return None
+    if not (_closes(size[k], size[near], tolerance) if before else _closes(size[near], size[k], tolerance)):
+        return None
+    peak = size[first] - 0.5 * group.closing
+    slack = float(clear.slack[first] + clear.slack[last])
+    if _confidence(clear.purity[first], clear.purity[last], group.closing, slack, peak, tolerance) < floor:
+        return None
+    inside = np.flatnonzero(~taken & (weak.steps > clear.steps[first]) & (weak.steps < clear.steps[last])).tolist()
+    weak_size = weak.sizes.tolist()
+    # Before the pair the weak step is an onset its return closes; after it, a return of its onset.
+    ends = [(weak_size[w], size[far]) if before else (size[far], weak_size[w]) for w in inside]
+    fits = [(abs(_wrap_scalar(a + b)), w) for (a, b), w in zip(ends, inside, strict=True) if _closes(a, b, tolerance)]
+    if not fits:
+        return None
+    w = min(fits)[1]
+    every = size + weak_size
+    row = clear.steps.size + w
+    pairs = ([k, near], [row, far]) if before else ([far, row], [near, k])
+    return _Halves([_Group(np.array(rows), _wrap_scalar(every[rows[0]] + every[rows[1]])) for rows in pairs], w)
 
 
 class Ramps(NamedTuple):
@@ -784,7 +860,7 @@ def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int, floor: floa
     if jumps.clear.steps.size == 0:
         return offset, []
     clear, weak = _ramps(jumps.clear, jumps.tolerance), _ramps(jumps.weak, jumps.tolerance)
-    groups, unpaired = _paired_groups(ChainJumps(clear.events, weak.events, jumps.tolerance), max_len)
+    groups, unpaired = _paired_groups(ChainJumps(clear.events, weak.events, jumps.tolerance), max_len, floor)
     # Events index the clear ramps then the weak ones; members index the joined jump lists.
     every = Jumps(*(np.concatenate(pair) for pair in zip(jumps.clear, jumps.weak, strict=True)))
     members = clear.members + [m + jumps.clear.steps.size for m in weak.members]
