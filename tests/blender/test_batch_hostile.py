@@ -248,13 +248,13 @@ def test_a_file_over_the_time_limit_is_stopped_and_reported(tmp_path):
 # --- Killed and interrupted runs ---------------------------------------------------------------
 
 
-def wait_for_line(proc: subprocess.Popen, start: str) -> None:
-    """Read the run's output up to its line starting with `start` (Blender may print its own first)."""
+def wait_for_line(proc: subprocess.Popen, start: str) -> str:
+    """Read the run's output up to its line starting with `start` (Blender may print its own first); that line."""
     seen = ""
     for line in proc.stdout:
         seen += line
         if line.startswith(start):
-            return
+            return line
     raise AssertionError(f"no line starting with {start!r}: {seen}")
 
 
@@ -322,7 +322,7 @@ def test_an_interrupted_run_writes_its_report(tmp_path):
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
-        wait_for_line(proc, "[1/4]")
+        first = wait_for_line(proc, "[1/4]")  # "[1/4] c2.bvh: ...": the worker walks its own order
         proc.send_signal(signal.SIGINT)
         rest, _err = proc.communicate(timeout=60)
     finally:
@@ -332,7 +332,8 @@ def test_an_interrupted_run_writes_its_report(tmp_path):
     data = report_of(report)
     assert data["summary"]["interrupted"] is True
     statuses = {Path(r["input"]).name: r["status"] for r in data["files"]}
-    assert statuses["c0.bvh"] == "ok" and set(statuses) == {f"c{k}.bvh" for k in range(4)}
+    assert set(statuses) == {f"c{k}.bvh" for k in range(4)}
+    assert statuses[first.split("] ", 1)[1].split(":", 1)[0]] == "ok"
     assert all(s in ("ok", "interrupted") for s in statuses.values())
 
 

@@ -39,11 +39,44 @@ def test_blender_free_modules_import_without_bpy():
         (["--threshold", "nan"], "--threshold: threshold must be a number above 0 and at most"),
         (["--max-interval", "-1"], "--max-interval: max_interval must be a number above 0 and at most"),
         (["--max-interval", "inf"], "--max-interval: max_interval must be a number above 0 and at most"),
+        (["--timeout", "-1"], r"--timeout must be 0 \(no limit\) or a number of seconds above 0"),
+        (["--timeout", "nan"], r"--timeout must be 0 \(no limit\) or a number of seconds above 0"),
+        (["--timeout", "5", "--scheduler", "tcp://h:1"], "--timeout does not apply with --scheduler"),
     ],
 )
 def test_bad_option_values_are_refused(tmp_path, argv, message):
     with pytest.raises(arguments.UsageError, match=message):
         parse("a.bvh", "--output", str(tmp_path), *argv)
+
+
+def test_every_file_has_a_time_limit_unless_told_otherwise(tmp_path):
+    out = str(tmp_path)
+    assert parse("a.bvh", "--output", out).timeout == arguments.DEFAULT_TIMEOUT
+    assert parse("a.bvh", "--output", out, "--timeout", "7.5").timeout == 7.5
+    assert parse("a.bvh", "--output", out, "--timeout", "0").timeout is None
+    assert parse("a.bvh", "--output", out, "--scheduler", "tcp://h:1").timeout is None  # the cluster's own
+
+
+def test_a_run_of_the_command_keeps_the_default_time_limit_and_reports_it(tmp_path):
+    """The console command in a real process, as a dataset pipeline starts it: without --timeout its
+    files run under the default limit (in a worker process, watched from outside), said in the
+    report; --timeout 0 lifts it."""
+    clip = twisted_walk_file(tmp_path / "walk.bvh")
+    repo = Path(__file__).resolve().parents[2]
+    for extra, limit in (([], arguments.DEFAULT_TIMEOUT), (["--timeout", "0"], None)):
+        out, report_path = tmp_path / f"out{len(extra)}", tmp_path / f"report{len(extra)}.json"
+        argv = [str(clip), "--output", str(out), "--report", str(report_path), *extra]
+        done = subprocess.run(
+            [sys.executable, "-m", "twist_refiner.pipeline.cli", *argv],
+            cwd=repo,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert done.returncode == 0, done.stdout + done.stderr
+        data = json.loads(report_path.read_text())
+        assert data["settings"]["timeout"] == limit
+        assert [f["status"] for f in data["files"]] == ["ok"] and (out / "walk.bvh").is_file()
 
 
 def test_output_that_is_a_file_is_refused(tmp_path):
@@ -228,6 +261,7 @@ def test_shares_balance_sizes_and_keep_every_file(tmp_path):
     loads = [sum(os.path.getsize(items[i].input) for i in s if items[i].problem is None) for s in split]
     assert max(loads) - min(loads) <= 100
     assert pool.shares(items[:1], 3) == [[0]]
+    assert pool.orders(items, 1, [0, 2, 3, 5]) == [[0, 2, 3, 5]]  # one taker: as listed, as in one process
 
 
 def test_files_of_a_worker_that_dies_are_reported_failed(tmp_path):

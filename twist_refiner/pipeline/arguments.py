@@ -22,6 +22,9 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 PROG = "twist_refiner/batch.py"
 MAX_TIMEOUT = 1e6
 """Seconds: the largest --timeout (about 11 days)."""
+DEFAULT_TIMEOUT = 1800.0
+"""Seconds a file may take when --timeout is not given: far beyond any real file's import and
+refinement, so that a file that never returns (an importer stuck on it) cannot hang a library run."""
 SETTING_OPTIONS = {"threshold": "--threshold", "max_interval": "--max-interval"}
 """The engine settings (`engine.RefineSettings` fields) given as options."""
 
@@ -95,7 +98,8 @@ def build_parser(prog: str = PROG, worker_noun: str = "Blender processes") -> ar
         "--timeout",
         type=float,
         metavar="SECONDS",
-        help="stop a file that takes longer than this and report it (files then run in worker processes)",
+        help=f"stop a file that takes longer than this and report it (default {DEFAULT_TIMEOUT:g}; 0: no limit). "
+        "With a limit, files run in worker processes",
     )
     parser.add_argument("--report", metavar="PATH", help="write a JSON report of the run to PATH")
     parser.add_argument("--overwrite", action="store_true", help="replace output files that already exist")
@@ -180,7 +184,7 @@ class Request:
     report: str | None
     options: Options
     scheduler: str | None = None
-    timeout: float | None = None  # seconds per file (None: no limit)
+    timeout: float | None = None  # seconds per file in force (None: no limit); validate gives DEFAULT_TIMEOUT
 
 
 def validate(args: argparse.Namespace) -> Request:
@@ -194,10 +198,7 @@ def validate(args: argparse.Namespace) -> Request:
             raise UsageError("--jobs does not apply with --scheduler: the cluster's workers run the files")
         if args.bvh_through_blender:
             raise UsageError("--bvh-through-blender does not apply with --scheduler: the cluster runs without Blender")
-        if args.timeout is not None:
-            raise UsageError("--timeout does not apply with --scheduler: the cluster runs the files")
-    if args.timeout is not None and not 0 < args.timeout <= MAX_TIMEOUT:
-        raise UsageError(f"--timeout must be a number of seconds above 0 and at most {MAX_TIMEOUT:g}")
+    timeout = _time_limit(args)
     for name, option in SETTING_OPTIONS.items():  # the engine's own range check, one setting at a time
         try:
             engine.check_settings(dataclasses.replace(engine.RefineSettings(), **{name: getattr(args, name)}))
@@ -223,8 +224,24 @@ def validate(args: argparse.Namespace) -> Request:
         args.bvh_through_blender,
     )
     return Request(
-        list(args.inputs), output_dir, args.recursive, args.jobs, args.report, options, args.scheduler, args.timeout
+        list(args.inputs), output_dir, args.recursive, args.jobs, args.report, options, args.scheduler, timeout
     )
+
+
+def _time_limit(args: argparse.Namespace) -> float | None:
+    """The per-file limit in force: --timeout, DEFAULT_TIMEOUT when it is not given, None for 0 (no
+    limit) or on a cluster, which runs the files itself."""
+    if args.scheduler is not None:
+        if args.timeout is not None:
+            raise UsageError("--timeout does not apply with --scheduler: the cluster runs the files")
+        return None
+    if args.timeout is None:
+        return DEFAULT_TIMEOUT
+    if args.timeout == 0:
+        return None
+    if not 0 < args.timeout <= MAX_TIMEOUT:
+        raise UsageError(f"--timeout must be 0 (no limit) or a number of seconds above 0 and at most {MAX_TIMEOUT:g}")
+    return args.timeout
 
 
 def print_usage_error(parser: argparse.ArgumentParser, message: str) -> int:

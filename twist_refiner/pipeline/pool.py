@@ -63,7 +63,10 @@ def shares(items: list[Item], jobs: int, among: list[int] | None = None) -> list
 
 def orders(items: list[Item], jobs: int, among: list[int]) -> list[list[int]]:
     """Each taker's order of the files: its own share, largest first, then the others' from their ends,
-    so that what is left to take from another at the end is its smallest files."""
+    so that what is left to take from another at the end is its smallest files. One taker has nothing
+    to balance: it walks the files as listed, as a run in one process does."""
+    if jobs == 1:
+        return [list(among)]
     own = shares(items, jobs, among)
     return [
         share + [i for k, other in enumerate(own) if k != n for i in reversed(other)] for n, share in enumerate(own)
