@@ -547,3 +547,21 @@ def test_an_error_returning_just_before_the_next_ones_blurred_onset_is_paired_wi
     assert metrics.error_degrees(result.parent, clip_p).max() < 0.2 * 60.0
     kept = Q.angle_between(child_global(result.parent, result.child), child_global(bad_p, bad_c))
     assert np.degrees(kept).max() < 1e-6
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_an_errors_return_next_to_the_following_ones_onset_is_not_one_ramp(seed):
+    # At 30 fps with a longest interval of 1 s: -45° over frames 10-29, -45° over 45-46, and one
+    # clean frame later +25° over 48-75. The second error's return and the third one's onset are
+    # neighbouring steps of one sign, read as one +70° ramp that nothing returns; the first
+    # error's return then pairs with the second one's onset (a shorter span), and the rest is
+    # left alone or corrected wrongly.
+    parent, child = limb_motion(4.0, 30.0, seed=seed)
+    assert not refine(parent, child, fps=30.0).intervals
+    errors = [(10, 29, -45.0), (45, 46, -45.0), (48, 75, 25.0)]
+    bad_p, bad_c = inject(parent, child, errors)
+    result = refine(bad_p, bad_c, fps=30.0, max_interval=1.0)
+    assert [(iv.first, iv.last) for iv in result.intervals if iv.corrected] == [e[:2] for e in errors]
+    assert metrics.error_degrees(result.parent, parent).max() < 0.2 * 25.0
+    kept = Q.angle_between(child_global(result.parent, result.child), child_global(bad_p, bad_c))
+    assert np.degrees(kept).max() < 1e-6

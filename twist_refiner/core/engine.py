@@ -844,6 +844,48 @@ def _ramps(jumps: Jumps, tolerance: float) -> Ramps:
     return Ramps(events.take(kept), [members[k] for k in kept.tolist()])
 
 
+class Pairing(NamedTuple):
+    """The clear events (ramps) of a chain, the groups `_paired_groups` made of them, and which were left alone."""
+
+    clear: Ramps
+    groups: list[_Group]
+    unpaired: np.ndarray
+
+
+def _apart(pairing: Pairing, jumps: ChainJumps, weak: Ramps, max_len: int, floor: float) -> Pairing:
+    """The pairing again with each two-step ramp left alone taken as two jumps, when that explains it.
+
+    Two neighbouring steps of one sign read as one ramp, but so does one error's return right
+    before the next error's onset (at 30 fps one clean frame between them is one step). Such a
+    ramp finds no partner. Taken apart, it is kept apart only when its first step then ends an
+    interval and its second begins another one, and less of the clear jumps' twist is left
+    unexplained than before.
+    """
+    clear = pairing.clear
+    lone = {k for k in np.flatnonzero(pairing.unpaired).tolist() if clear.members[k].size == 2}
+    if not lone:
+        return pairing
+    pieces, members, apart = [], [], []
+    for k, m in enumerate(clear.members):
+        if k in lone:
+            apart.append(len(pieces))
+            pieces += [jumps.clear.take(m[:1]), jumps.clear.take(m[1:])]
+            members += [m[:1], m[1:]]
+        else:
+            pieces.append(clear.events.take([k]))
+            members.append(m)
+    events = Jumps(*(np.concatenate(x) for x in zip(*pieces, strict=True)))
+    groups, unpaired = _paired_groups(ChainJumps(events, weak.events, jumps.tolerance), max_len, floor)
+    ends = {g.rows[-1]: g for g in groups}
+    starts = {g.rows[0]: g for g in groups}
+    for a in apart:
+        if a not in ends or a + 1 not in starts or ends[a] is starts[a + 1]:
+            return pairing
+    if np.abs(events.sizes[unpaired]).sum() >= np.abs(clear.events.sizes[pairing.unpaired]).sum():
+        return pairing
+    return Pairing(Ramps(events, members), groups, unpaired)
+
+
 def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int, floor: float) -> tuple[np.ndarray, list[Interval]]:
     """Level-shift offsets (radians, (T,)) and intervals from validated, paired counter-twist jumps.
 
@@ -861,6 +903,7 @@ def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int, floor: floa
         return offset, []
     clear, weak = _ramps(jumps.clear, jumps.tolerance), _ramps(jumps.weak, jumps.tolerance)
     groups, unpaired = _paired_groups(ChainJumps(clear.events, weak.events, jumps.tolerance), max_len, floor)
+    clear, groups, unpaired = _apart(Pairing(clear, groups, unpaired), jumps, weak, max_len, floor)
     # Events index the clear ramps then the weak ones; members index the joined jump lists.
     every = Jumps(*(np.concatenate(pair) for pair in zip(jumps.clear, jumps.weak, strict=True)))
     members = clear.members + [m + jumps.clear.steps.size for m in weak.members]
