@@ -865,16 +865,18 @@ def _apart(pairing: Pairing, jumps: ChainJumps, weak: Ramps, max_len: int, floor
     lone = {k for k in np.flatnonzero(pairing.unpaired).tolist() if clear.members[k].size == 2}
     if not lone:
         return pairing
-    pieces, members, apart = [], [], []
+    # Rows of the events followed by the jumps: each lone ramp's two jumps take its place.
+    count = len(clear.members)
+    rows, members, apart = [], [], []
     for k, m in enumerate(clear.members):
         if k in lone:
-            apart.append(len(pieces))
-            pieces += [jumps.clear.take(m[:1]), jumps.clear.take(m[1:])]
+            apart.append(len(rows))
+            rows += [count + int(m[0]), count + int(m[1])]
             members += [m[:1], m[1:]]
         else:
-            pieces.append(clear.events.take([k]))
+            rows.append(k)
             members.append(m)
-    events = Jumps(*(np.concatenate(x) for x in zip(*pieces, strict=True)))
+    events = Jumps(*(np.concatenate(x) for x in zip(clear.events, jumps.clear, strict=True))).take(rows)
     groups, unpaired = _paired_groups(ChainJumps(events, weak.events, jumps.tolerance), max_len, floor)
     ends = {g.rows[-1]: g for g in groups}
     starts = {g.rows[0]: g for g in groups}
