@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -507,17 +508,28 @@ def test_a_workers_crash_costs_its_file_and_the_other_worker_takes_the_rest(tmp_
     assert all(r.status == "ok" for k, r in enumerate(records) if k != 1)
 
 
-def test_the_parent_takes_files_beside_its_worker_and_each_file_is_done_once(tmp_path):
+def test_the_parent_takes_files_beside_its_worker_and_each_file_is_done_once(tmp_path, monkeypatch):
     """With the per-file job given (the BVH path, which cannot crash the parent), the parent works
-    on files while its worker starts; every file is processed by one of them, once."""
+    on files while its worker starts; every file is processed by one of them, once.
+
+    The parent's job lasts until the worker has claimed a file, so that however slowly the
+    worker starts on a loaded machine, both take files."""
     items = worker_items(tmp_path, [f"f{k}.bvh" for k in range(12)])
     command = [sys.executable, "-c", WORKER.format(repo=str(REPO), linger=0), "--"]
     options = arguments.validate(arguments.build_parser().parse_args(["a.bvh", "-o", str(tmp_path)])).options
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(runs))  # the run's folder, with its claims
     done = []
+
+    def worker_claimed() -> bool:
+        return any(p.read_text() not in ("", "0") for p in runs.glob(f"*/{pool.CLAIMS}/*"))
 
     def own(item, options):
         done.append(item.input)
-        time.sleep(0.05)
+        deadline = time.monotonic() + 30
+        while not worker_claimed() and time.monotonic() < deadline:
+            time.sleep(0.01)
         return report.FileRecord(item.input, item.format, status="ok", warnings=["parent"])
 
     emitted = []
