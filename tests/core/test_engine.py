@@ -112,6 +112,24 @@ def test_tpose_first_frame_and_zero_frames_are_not_errors():
     assert not [iv for iv in result.intervals if iv.corrected]
 
 
+@pytest.mark.parametrize(
+    ("swing", "twist", "back"), [(150.0, -144.0, 60.0), (120.0, -100.0, 60.0), (170.0, -150.0, 100.0)]
+)
+def test_a_whole_limb_flip_is_not_taken_for_a_twist_error(swing: float, twist: float, back: float) -> None:
+    """For 17 frames the upper limb flips its whole orientation (a swing of 120-170° with a twist,
+    as CMU 05_16's thigh does at frames 203-219), the limb below turning back part of the twist.
+    Its counter-twist is large, but so is its non-twist motion, by more than half a turn: that is
+    no twist error, and nothing is corrected."""
+    parent, child = limb_motion(4.0, 120.0, seed=3)
+    bad_p, bad_c = parent.copy(), child.copy()
+    flip = Q.multiply(Q.from_axis_angle([1.0, 0.0, 0.0], np.radians(swing)), Q.from_axis_angle(AXIS, np.radians(twist)))
+    bad_p[300:317] = Q.multiply(parent[300:317], flip)
+    bad_c[300:317] = Q.multiply(child[300:317], Q.from_axis_angle(AXIS, np.radians(back)))
+    result = refine(bad_p, bad_c)
+    assert not [iv for iv in result.intervals if iv.corrected]
+    assert np.array_equal(result.parent, bad_p) and np.array_equal(result.child, bad_c)
+
+
 def test_an_offset_that_never_returns_is_flagged_not_corrected():
     parent, child = limb_motion(4.0, 120.0, seed=4)
     bad_p, bad_c = inject(parent, child, [(200, len(parent) - 1, 70.0), (60, 70, -50.0)])

@@ -416,7 +416,7 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     # each other's median, so each suspect step (any signal out of line) is measured
     # again below against the nearest steps of the chain that are not suspect.
     other_rise = other - _local_baseline(other)
-    local = [Q.wrap(counter - _local_baseline(counter)), Q.wrap(common - _local_baseline(common)), Q.wrap(other_rise)]
+    local = [Q.wrap(counter - _local_baseline(counter)), Q.wrap(common - _local_baseline(common)), other_rise]
     suspect = (np.abs(local[0]) > tau) | (np.abs(local[1]) > tau) | (other_rise > tau)
     # Against the median of its neighbours, noise stays noise while a ramp's inside
     # does not stand out: this first reading is what local noise is measured on.
@@ -556,14 +556,21 @@ def _grow_ramps(counter: np.ndarray, suspect: np.ndarray, threshold: np.ndarray,
         suspect.ravel()[grow] = True
 
 
+ANGLES = (True, True, False)
+"""Which kinematic signals (counter, common, other) are angles, read modulo a turn. The non-twist
+motion is a sum of two rotation angles (0 to 2π): a whole-limb flip rises by more than π, and
+wrapped, that rise would read as a fall, the flip as pure counter-twist."""
+
+
 def _remeasure_suspects(signals, local, suspect: np.ndarray) -> None:
     """Measure each suspect step of `local` (in place) against the nearest quiet steps of its chain."""
     rows, before, after = _quiet_neighbours(suspect, np.flatnonzero(suspect))
     if not rows.size:
         return
-    for x, d in zip(signals, local, strict=True):
+    for x, d, angle in zip(signals, local, ANGLES, strict=True):
         flat_x, flat_d = x.ravel(), d.reshape(-1)
-        flat_d[rows] = Q.wrap(flat_x[rows] - 0.5 * (flat_x[before] + flat_x[after]))
+        rise = flat_x[rows] - 0.5 * (flat_x[before] + flat_x[after])
+        flat_d[rows] = Q.wrap(rise) if angle else rise
 
 
 def _wrap_scalar(angle: float) -> float:
