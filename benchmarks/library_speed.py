@@ -2,7 +2,6 @@
 """Whole libraries: the BVH path without Blender against the Blender path, side by side in one run.
 
     .venvs/bpy45/bin/python benchmarks/library_speed.py [--limit N] [--rounds 3] [--pairs 3] [--repeat 10] [--no-dask]
-                                                       [--no-time-limit]
 
 Over the CMU clips in ../shared/data/cmu (all 98 by default, each with seeded injected
 twist errors, as the tests draw them), every run exactly as a user starts it:
@@ -19,10 +18,6 @@ twist errors, as the tests draw them), every run exactly as a user starts it:
 4. the `twist-refiner` command on a Dask cluster started here (a scheduler and two workers on
    127.0.0.1, from .venvs/dask), its files/s, and whether its outputs are byte for byte the
    local run's.
-
-Every batch run is started as a user starts it, with the default per-file time limit (every file
-then runs in a worker process watched from outside); with --no-time-limit every run gets
-`--timeout 0`, where a `--jobs 1` run is one process and the batch's own process takes files.
 """
 
 from __future__ import annotations
@@ -55,8 +50,6 @@ DASK_BIN = REPO / ".venvs" / "dask" / "bin"
 # Run as modules, not through the `dask` script: a venv's scripts name the interpreter by the path it
 # was installed through, which another clone sharing the cached venv may not have.
 SCHEDULER, WORKER = "distributed.cli.dask_scheduler", "distributed.cli.dask_worker"
-EXTRA: list[str] = []
-"""Arguments every batch run gets (`--no-time-limit`)."""
 
 
 def prepare(files: list[Path], folder: Path) -> None:
@@ -77,17 +70,7 @@ class Run(NamedTuple):
 def batch(args: list[str], out: Path, work: Path) -> Run:
     """Run the batch script."""
     report = work / f"{out.name}.json"
-    command = [
-        sys.executable,
-        "twist_refiner/batch.py",
-        "--",
-        *args,
-        *EXTRA,
-        "--output",
-        str(out),
-        "--report",
-        str(report),
-    ]
+    command = [sys.executable, "twist_refiner/batch.py", "--", *args, "--output", str(out), "--report", str(report)]
     before = machine_cpu()
     proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(proc.pid, 0)
@@ -214,10 +197,7 @@ def main() -> int:
     parser.add_argument("--pairs", type=int, default=3, help="BVH path --jobs 1 / --jobs 2 pairs per round (default 3)")
     parser.add_argument("--repeat", type=int, default=10, help="times the clips are listed for the memory run")
     parser.add_argument("--no-dask", action="store_true", help="leave out the Dask run")
-    parser.add_argument("--no-time-limit", action="store_true", help="every batch run with --timeout 0")
     args = parser.parse_args()
-    if args.no_time_limit:
-        EXTRA.extend(["--timeout", "0"])
     if not CMU.is_dir():
         print(f"skipped: no CMU clips at {CMU}")
         return 0
@@ -256,7 +236,7 @@ def main() -> int:
             print("Dask: skipped (no .venvs/dask; `make test-dask` makes it)" if not args.no_dask else "Dask: left out")
             return 0
         with dask_cluster(work) as (address, env):
-            local = command_run([str(clips), *EXTRA, "--output", str(work / "local")], env)
+            local = command_run([str(clips), "--output", str(work / "local")], env)
             remote = command_run([str(clips), "--output", str(work / "remote"), "--scheduler", address], env)
         same = digests(work / "local") == digests(work / "remote") and digests(work / "local") == digests(
             work / "direct1_0_0"

@@ -22,6 +22,7 @@ from twist_refiner.core import bvh as B
 from twist_refiner.core import bvh_import, engine, experiment, refine_bvh, sample
 from twist_refiner.core import quaternion as Q
 from twist_refiner.core.chains import Chain
+from twist_refiner.pipeline import arguments
 
 TOLERANCE = 1e-4
 """Degrees. Beyond it, only the Blender path's own float32 rounding: its Euler keys (NATIVE) are
@@ -283,6 +284,10 @@ def test_the_batch_reads_bvh_without_blender_unless_asked_and_both_agree(cmu_cli
         assert result.returncode == 0, result.stdout + result.stderr
         reports[label] = json.loads(report.read_text())
     assert reports["blender"]["settings"]["bvh_through_blender"] is True
+    # Files through Blender's importer run under the default time limit, watched from outside;
+    # the BVH path's reader cannot get stuck, and its run has none.
+    assert reports["blender"]["settings"]["timeout"] == arguments.DEFAULT_TIMEOUT
+    assert reports["direct"]["settings"]["timeout"] is None
     for direct, blender in zip(reports["direct"]["files"], reports["blender"]["files"], strict=True):
         assert [(iv["bone"], iv["first_frame"], iv["last_frame"]) for iv in direct["intervals"]] == [
             (iv["bone"], iv["first_frame"], iv["last_frame"]) for iv in blender["intervals"]

@@ -49,21 +49,27 @@ def test_bad_option_values_are_refused(tmp_path, argv, message):
         parse("a.bvh", "--output", str(tmp_path), *argv)
 
 
-def test_every_file_has_a_time_limit_unless_told_otherwise(tmp_path):
+def test_files_through_blender_have_a_time_limit_unless_told_otherwise(tmp_path):
+    """Blender's importers can get stuck on a file; the BVH path's reader cannot."""
     out = str(tmp_path)
-    assert parse("a.bvh", "--output", out).timeout == arguments.DEFAULT_TIMEOUT
-    assert parse("a.bvh", "--output", out, "--timeout", "7.5").timeout == 7.5
-    assert parse("a.bvh", "--output", out, "--timeout", "0").timeout is None
-    assert parse("a.bvh", "--output", out, "--scheduler", "tcp://h:1").timeout is None  # the cluster's own
+    default = parse("a.bvh", "--output", out)
+    assert default.time_limit(through_blender=True) == arguments.DEFAULT_TIMEOUT
+    assert default.time_limit(through_blender=False) is None
+    given = parse("a.bvh", "--output", out, "--timeout", "7.5")
+    assert given.time_limit(through_blender=True) == given.time_limit(through_blender=False) == 7.5
+    lifted = parse("a.bvh", "--output", out, "--timeout", "0")
+    assert lifted.time_limit(through_blender=True) is None
+    cluster = parse("a.bvh", "--output", out, "--scheduler", "tcp://h:1")  # the cluster runs the files itself
+    assert cluster.time_limit(through_blender=True) is None
 
 
-def test_a_run_of_the_command_keeps_the_default_time_limit_and_reports_it(tmp_path):
-    """The console command in a real process, as a dataset pipeline starts it: without --timeout its
-    files run under the default limit (in a worker process, watched from outside), said in the
-    report; --timeout 0 lifts it."""
+def test_a_run_of_the_command_reports_the_time_limit_it_had(tmp_path):
+    """The console command in a real process, as a dataset pipeline starts it: its files take the
+    BVH path, so without --timeout they run unwatched, in the command's own process; with it,
+    under that limit (in a worker process, watched from outside). The report says which."""
     clip = twisted_walk_file(tmp_path / "walk.bvh")
     repo = Path(__file__).resolve().parents[2]
-    for extra, limit in (([], arguments.DEFAULT_TIMEOUT), (["--timeout", "0"], None)):
+    for extra, limit in (([], None), (["--timeout", "60"], 60.0)):
         out, report_path = tmp_path / f"out{len(extra)}", tmp_path / f"report{len(extra)}.json"
         argv = [str(clip), "--output", str(out), "--report", str(report_path), *extra]
         done = subprocess.run(

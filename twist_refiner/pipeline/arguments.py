@@ -23,8 +23,9 @@ PROG = "twist_refiner/batch.py"
 MAX_TIMEOUT = 1e6
 """Seconds: the largest --timeout (about 11 days)."""
 DEFAULT_TIMEOUT = 1800.0
-"""Seconds a file may take when --timeout is not given: far beyond any real file's import and
-refinement, so that a file that never returns (an importer stuck on it) cannot hang a library run."""
+"""Seconds a file that goes through Blender may take when --timeout is not given: far beyond any
+real file's import and refinement, so that a file an importer gets stuck on cannot hang a library
+run. The BVH path's own reader cannot get stuck, and its files run unwatched by default."""
 SETTING_OPTIONS = {"threshold": "--threshold", "max_interval": "--max-interval"}
 """The engine settings (`engine.RefineSettings` fields) given as options."""
 
@@ -98,8 +99,8 @@ def build_parser(prog: str = PROG, worker_noun: str = "Blender processes") -> ar
         "--timeout",
         type=float,
         metavar="SECONDS",
-        help=f"stop a file that takes longer than this and report it (default {DEFAULT_TIMEOUT:g}; 0: no limit). "
-        "With a limit, files run in worker processes",
+        help=f"stop a file that takes longer than this and report it (default {DEFAULT_TIMEOUT:g} for files that go "
+        "through Blender, none on the BVH path; 0: no limit). With a limit, files run in worker processes",
     )
     parser.add_argument("--report", metavar="PATH", help="write a JSON report of the run to PATH")
     parser.add_argument("--overwrite", action="store_true", help="replace output files that already exist")
@@ -184,7 +185,18 @@ class Request:
     report: str | None
     options: Options
     scheduler: str | None = None
-    timeout: float | None = None  # seconds per file in force (None: no limit); validate gives DEFAULT_TIMEOUT
+    timeout: float | None = None
+    """--timeout as given: seconds per file, 0 for no limit, None when not given (see `time_limit`)."""
+
+    def time_limit(self, through_blender: bool) -> float | None:
+        """Seconds a file may take in this run (None: no limit): --timeout; without it DEFAULT_TIMEOUT
+        where files go through Blender, whose importers can get stuck on a file, and none on the BVH
+        path or on a cluster, which runs the files itself."""
+        if self.scheduler is not None or self.timeout == 0:
+            return None
+        if self.timeout is not None:
+            return self.timeout
+        return DEFAULT_TIMEOUT if through_blender else None
 
 
 def validate(args: argparse.Namespace) -> Request:
@@ -198,7 +210,7 @@ def validate(args: argparse.Namespace) -> Request:
             raise UsageError("--jobs does not apply with --scheduler: the cluster's workers run the files")
         if args.bvh_through_blender:
             raise UsageError("--bvh-through-blender does not apply with --scheduler: the cluster runs without Blender")
-    timeout = _time_limit(args)
+    _check_timeout(args)
     for name, option in SETTING_OPTIONS.items():  # the engine's own range check, one setting at a time
         try:
             engine.check_settings(dataclasses.replace(engine.RefineSettings(), **{name: getattr(args, name)}))
@@ -224,24 +236,17 @@ def validate(args: argparse.Namespace) -> Request:
         args.bvh_through_blender,
     )
     return Request(
-        list(args.inputs), output_dir, args.recursive, args.jobs, args.report, options, args.scheduler, timeout
+        list(args.inputs), output_dir, args.recursive, args.jobs, args.report, options, args.scheduler, args.timeout
     )
 
 
-def _time_limit(args: argparse.Namespace) -> float | None:
-    """The per-file limit in force: --timeout, DEFAULT_TIMEOUT when it is not given, None for 0 (no
-    limit) or on a cluster, which runs the files itself."""
-    if args.scheduler is not None:
-        if args.timeout is not None:
-            raise UsageError("--timeout does not apply with --scheduler: the cluster runs the files")
-        return None
+def _check_timeout(args: argparse.Namespace) -> None:
     if args.timeout is None:
-        return DEFAULT_TIMEOUT
-    if args.timeout == 0:
-        return None
-    if not 0 < args.timeout <= MAX_TIMEOUT:
+        return
+    if args.scheduler is not None:
+        raise UsageError("--timeout does not apply with --scheduler: the cluster runs the files")
+    if not (args.timeout == 0 or 0 < args.timeout <= MAX_TIMEOUT):
         raise UsageError(f"--timeout must be 0 (no limit) or a number of seconds above 0 and at most {MAX_TIMEOUT:g}")
-    return args.timeout
 
 
 def print_usage_error(parser: argparse.ArgumentParser, message: str) -> int:

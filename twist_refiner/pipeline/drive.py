@@ -116,6 +116,8 @@ def _process_all(request: arguments.Request, items: list[files.Item], backend: B
 
     t0 = time.perf_counter()
     jobs = 1 if client is not None else min(request.jobs, len(items))
+    # A job that cannot crash the parent needs no Blender, so no importer that could get stuck.
+    limit = request.time_limit(through_blender=not backend.parent_takes(items, request.options))
     if not request.options.detect_only:
         files.remove_temps(items)  # a killed run's leftovers
     try:
@@ -123,23 +125,28 @@ def _process_all(request: arguments.Request, items: list[files.Item], backend: B
             from . import cluster
 
             cluster.run_on_cluster(client, items, request.options, emit)
-        elif jobs > 1 or request.timeout is not None:  # a time limit is kept from outside the worker
+        elif jobs > 1 or limit is not None:  # a time limit is kept from outside the worker
             own = backend.process if backend.parent_takes(items, request.options) else None
             command = backend.worker_command(items, request.options)
-            pool.run_parallel(items, request.options, jobs, command, emit, request.timeout, own)
+            pool.run_parallel(items, request.options, jobs, command, emit, limit, own)
         else:
             for i, item in enumerate(items):
                 emit(i, backend.process(item, request.options))
     except KeyboardInterrupt:
         shown.close()
-        _finish(request, items, finished, jobs, time.perf_counter() - t0, backend, interrupted=True)
+        _finish(request, items, finished, time.perf_counter() - t0, backend, jobs=jobs, limit=limit, interrupted=True)
         raise
     shown.close()
-    return _finish(request, items, finished, jobs, time.perf_counter() - t0, backend, interrupted=False)
+    return _finish(
+        request, items, finished, time.perf_counter() - t0, backend, jobs=jobs, limit=limit, interrupted=False
+    )
 
 
-def _finish(request, items, finished, jobs: int, wall: float, backend: Backend, *, interrupted: bool) -> int:
-    """Write the report and the last line; the exit status of a run that was not interrupted."""
+def _finish(
+    request, items, finished, wall: float, backend: Backend, *, jobs: int, limit: float | None, interrupted: bool
+) -> int:
+    """Write the report (with the takers and the per-file time limit the run had) and the last line;
+    the exit status of a run that was not interrupted."""
     records = [finished.get(i) or report.FileRecord.interrupted(it.input, it.format) for i, it in enumerate(items)]
     summary = report.summarize(records, wall, interrupted=interrupted)
     if request.report:
@@ -149,7 +156,7 @@ def _finish(request, items, finished, jobs: int, wall: float, backend: Backend, 
             "scheduler": request.scheduler,
             "output": str(request.output_dir),
             "recursive": request.recursive,
-            "timeout": request.timeout,
+            "timeout": limit,
         }
         document = report.run_report(backend.blender, settings, records, summary)
         files.write_json_atomic(Path(request.report), document)
