@@ -33,6 +33,14 @@ def test_rotate_matches_matrix(q, v):
     np.testing.assert_allclose(Q.rotate(q, v), Q.to_matrix(q) @ v, atol=1e-12)
 
 
+@given(raw4, raw4)
+def test_a_sandwich_is_the_two_products(r, q):
+    """r ⊗ q ⊗ r*, component for component (the sign of q kept), for each r against many q."""
+    r, q = Q.normalize(r), Q.normalize(q)
+    for one in r:
+        np.testing.assert_allclose(Q.sandwich(one, q), Q.multiply(Q.multiply(one, q), Q.conjugate(one)), atol=1e-12)
+
+
 @given(raw4)
 def test_matrix_round_trip(q):
     q = Q.normalize(q)

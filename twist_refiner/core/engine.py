@@ -82,7 +82,7 @@ def _conjugated(q: np.ndarray, rest: np.ndarray) -> np.ndarray:
     rest = np.asarray(rest, dtype=float)
     if rest[0] == 1.0 and not rest[1:].any():
         return np.asarray(q, dtype=float)
-    return Q.multiply(Q.multiply(rest, q), Q.conjugate(rest))
+    return Q.sandwich(rest, q)
 
 
 @dataclass(frozen=True)

@@ -69,6 +69,19 @@ def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def sandwich(r: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """r ⊗ q ⊗ r* for one unit quaternion r (4,) and many q (..., 4): q's scalar part is kept and
+    its vector part turned by r's matrix, a third of the arithmetic of two products."""
+    q = np.asarray(q, dtype=float)
+    m = to_matrix(np.asarray(r, dtype=float))
+    x, y, z = q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty(q.shape)
+    out[..., 0] = q[..., 0]
+    for row in range(3):
+        out[..., row + 1] = m[row, 0] * x + m[row, 1] * y + m[row, 2] * z
+    return out
+
+
 def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors v (..., 3) by unit quaternions q (..., 4)."""
     q = np.asarray(q, dtype=float)
