@@ -117,7 +117,8 @@ def _process_all(request: arguments.Request, items: list[files.Item], backend: B
     t0 = time.perf_counter()
     jobs = 1 if client is not None else min(request.jobs, len(items))
     # A job that cannot crash the parent needs no Blender, so no importer that could get stuck.
-    limit = request.time_limit(through_blender=not backend.parent_takes(items, request.options))
+    parent_takes = backend.parent_takes(items, request.options)
+    limit = request.time_limit(through_blender=not parent_takes)
     if not request.options.detect_only:
         files.remove_temps(items)  # a killed run's leftovers
     try:
@@ -126,7 +127,7 @@ def _process_all(request: arguments.Request, items: list[files.Item], backend: B
 
             cluster.run_on_cluster(client, items, request.options, emit)
         elif jobs > 1 or limit is not None:  # a time limit is kept from outside the worker
-            own = backend.process if backend.parent_takes(items, request.options) else None
+            own = backend.process if parent_takes else None
             command = backend.worker_command(items, request.options)
             pool.run_parallel(items, request.options, jobs, command, emit, limit, own)
         else:
