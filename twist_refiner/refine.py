@@ -22,7 +22,7 @@ from . import action_data, anim_io, checks, original, overrides, results, rig, r
 from .core import blend, engine, outcome, rate_advice, refine_bvh
 from .core import quaternion as Q
 from .core.chain_forms import FormChoice, choose_forms
-from .core.chains import Chain, ChainDetection
+from .core.chains import ALL_SPAN_ROTATING, Chain, ChainDetection, skip_note, without_rotating_between
 from .errors import TwistError
 
 FRAME_RANGES = ("ACTION", "SCENE", "PREVIEW")
@@ -222,7 +222,7 @@ def _usable_chains(
     chains, geometries = _chains_with_geometry(obj.data, _once_each(target.chains, warn), warn)
     overridden = overrides.chain_overrides(obj, chains)
     for chain, reason in overridden.items():
-        warn(_skip(chain, reason))
+        warn(skip_note(chain, reason))
     chains = [c for c in chains if c not in overridden]
     keys, used, unkeyed = _read_chain_keys(obj, target.channels, chains, target.limits, warn)
     if not used:
@@ -236,32 +236,13 @@ def _usable_chains(
         used = _unlocked(obj, used, warn)
         if not used:
             raise RefineError(f'None of the chains of "{obj.name}" can be refined: ' + "; ".join(warnings))
-    used = _without_rotating_bones_between(target, used, warn)
-    return used, geometries, keys
-
-
-def _without_rotating_bones_between(target: _Target, chains: list[Chain], warn: Warn) -> list[Chain]:
-    """The compensation holds the child across the bones between it and the parent only
-    while they keep their rest pose: a direct chain over a rotating twist bone is left alone.
-    A chain across a hinge carries its middle bones along, rotating or not."""
-    obj = target.obj
-    moving = {
-        c: [
-            b
-            for b in rig.between(obj.data, c.parent, c.child)
-            if not c.middle and action_data.leaves_rest(target.channels, obj.pose.bones[b])
-        ]
-        for c in chains
-    }
-    for chain, names in moving.items():
-        if names:
-            warn(_skip(chain, ", ".join(f'"{n}"' for n in names) + " between them rotates"))
-    used = [c for c in chains if not moving[c]]
+    channels, bones = target.channels, obj.pose.bones
+    used = without_rotating_between(
+        used, rig.parent_of(obj.data), lambda name: action_data.leaves_rest(channels, bones[name]), warn
+    )
     if not used:
-        raise RefineError(
-            "Every chain spans a rotating bone between parent and child; pick direct children in the Twist panel"
-        )
-    return used
+        raise RefineError(ALL_SPAN_ROTATING)
+    return used, geometries, keys
 
 
 def _samples(
@@ -326,7 +307,7 @@ def _detect(
         progress(len(used), len(used))
     for chain, result in chain_results.items():
         if result.skipped:  # a chain across a hinge whose middle bone twists in this action
-            warn(_skip(chain, result.skipped))
+            warn(skip_note(chain, result.skipped))
     spans, partial = _partial_corrections(chain_results, timeline, target.action, detect_only)
     if spans and not detect_only:
         offsets = {c: r.offset for c, r in chain_results.items()}
@@ -524,10 +505,6 @@ def _kept_samples(keep, chains, samples: int) -> dict[Chain, np.ndarray] | None:
     return masks
 
 
-def _skip(chain: Chain, reason: str) -> str:
-    return f"Skipped chain {chain.label}: {reason}"
-
-
 def _once_each(chains: list[Chain], warn: Warn) -> list[Chain]:
     """Each parent > child pair once: refined twice, the second pass finds nothing left and its
     empty result would hide what the first one changed."""
@@ -547,7 +524,7 @@ def _chains_with_geometry(armature, chains: list[Chain], warn) -> tuple[list[Cha
         try:
             geometries[chain] = rig.chain_geometry(armature, chain)
         except rig.RigError as exc:
-            warn(_skip(chain, str(exc).removeprefix(f"Chain {chain.parent} > {chain.child}: ")))
+            warn(skip_note(chain, str(exc).removeprefix(f"Chain {chain.parent} > {chain.child}: ")))
     return [c for c in chains if c in geometries], geometries
 
 
@@ -565,7 +542,7 @@ def _read_chain_keys(obj, channels, chains: list[Chain], limits, warn):
     for chain in chains:
         problem = next((bad[n] for n in chain.bones if n in bad), None)
         if problem:
-            warn(_skip(chain, problem))
+            warn(skip_note(chain, problem))
         elif keys[chain.parent] is None or keys[chain.child] is None:
             unkeyed.append(chain)
         else:
@@ -581,7 +558,7 @@ def _unlocked(obj, chains: list[Chain], warn) -> list[Chain]:
             obj.pose.bones[chain.child]
         )
         if problem:
-            warn(_skip(chain, problem))
+            warn(skip_note(chain, problem))
         else:
             out.append(chain)
     return out

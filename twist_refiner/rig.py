@@ -8,8 +8,9 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
+from .core import chains as core_chains
 from .core import rest
-from .core.chains import Chain
+from .core.chains import Chain, ParentOf
 from .core.engine import ChainGeometry
 from .errors import TwistError
 
@@ -24,30 +25,30 @@ def _rotation(bone: bpy.types.Bone) -> np.ndarray:
     return np.array(bone.matrix_local, dtype=float)[:3, :3]
 
 
-def chain_problem(armature: bpy.types.Armature, parent: str, child: str, grandchild: str = "") -> str | None:
-    """Why a chain cannot be refined on this armature, or None when it can."""
+def parent_of(armature: bpy.types.Armature) -> ParentOf:
+    """The armature's parent links, as `core.chains` reads a rig."""
     bones = armature.bones
-    if not parent or not child:
-        return "Chain needs a parent and a child bone"
-    missing = [name for name in (parent, child, grandchild) if name and name not in bones]
-    if missing:
-        return f'Armature "{armature.name}" has no bone named ' + ", ".join(f'"{n}"' for n in missing)
-    if parent == child:
-        return f'"{parent}" is both parent and child'
-    if between(armature, parent, child) is None:
-        return f'"{child}" is not below "{parent}" in the hierarchy'
-    return None
+
+    def up(name: str) -> str | None:
+        parent = bones[name].parent
+        return parent.name if parent is not None else None
+
+    return up
 
 
-def between(armature: bpy.types.Armature, parent: str, child: str) -> list[str] | None:
-    """The bones strictly between `parent` and `child` (twist helpers, say); None when
-    `child` is not below `parent`."""
-    names = []
-    bone = armature.bones[child].parent
-    while bone is not None and bone.name != parent:
-        names.append(bone.name)
-        bone = bone.parent
-    return names if bone is not None else None
+def chain_problem(armature: bpy.types.Armature, parent: str, child: str, grandchild: str = "") -> str | None:
+    """Why a chain of these bones cannot be refined on this armature, or None when it can."""
+    return _problem(armature, Chain(parent, child, grandchild or None))
+
+
+def _problem(armature: bpy.types.Armature, chain: Chain) -> str | None:
+    return core_chains.chain_problem(armature.bones, parent_of(armature), chain, f'Armature "{armature.name}"')
+
+
+def between(armature: bpy.types.Armature, parent: str, child: str) -> tuple[str, ...] | None:
+    """The bones strictly between `parent` and `child` (a hinge, twist helpers), root-first;
+    None when `child` is not below `parent`."""
+    return core_chains.bones_between(parent_of(armature), parent, child)
 
 
 def chain_geometry(armature: bpy.types.Armature, chain: Chain) -> ChainGeometry:
@@ -59,9 +60,7 @@ def chain_geometry(armature: bpy.types.Armature, chain: Chain) -> ChainGeometry:
     parent's frame) let the engine carry them along, and its twist axis runs to the first
     of them.
     """
-    problem = chain_problem(armature, chain.parent, chain.child, chain.grandchild or "")
-    if not problem and chain.middle and tuple(between(armature, chain.parent, chain.child)) != chain.middle:
-        problem = "its middle bones are not the bones between parent and child"
+    problem = _problem(armature, chain)
     if problem:
         raise RigError(f"Chain {chain.parent} > {chain.child}: {problem}")
     bones = armature.bones

@@ -464,6 +464,51 @@ def test_an_error_across_the_elbow_is_removed_through_the_operator(clip, rotate_
     assert corrected == [("LeftArm", "LeftHand", 40, 52)]
 
 
+def split_forearm(obj) -> None:
+    """Put a roll bone in line between the forearm and the hand (as rigs with a two-bone forearm
+    have); unkeyed, it keeps every pose as it was."""
+    with bpy.context.temp_override(object=obj, active_object=obj, selected_objects=[obj]):
+        bpy.ops.object.mode_set(mode="EDIT")
+        bones = obj.data.edit_bones
+        forearm, hand = bones["LeftForeArm"], bones["LeftHand"]
+        roll = bones.new("LeftForeArmRoll")
+        roll.head = forearm.head.lerp(hand.head, 0.5)
+        roll.tail = hand.head.copy()
+        roll.roll = forearm.roll
+        roll.parent = forearm
+        hand.parent = roll
+        bpy.ops.object.mode_set(mode="OBJECT")
+
+
+def test_an_error_across_an_elbow_of_two_bones_is_removed(clip) -> None:
+    """Across a forearm of two bones the chain's middle is both, root-first, as the engine composes
+    them; the hand keeps its global orientation."""
+    obj = clip("QUATERNION")
+    split_forearm(obj)
+    chain = Chain("LeftArm", "LeftHand", middle=("LeftForeArm", "LeftForeArmRoll"))
+    assert rig_chains.chain_of(obj.data, "LeftArm", "LeftHand", None, "HINGE") == chain
+    rig_chains.fill(obj.data, [chain])
+    frames, arm = bone_quats(obj, "LeftArm")
+    _frames, forearm = bone_quats(obj, "LeftForeArm")
+    _frames, hand = bone_quats(obj, "LeftHand")
+    rows = (frames >= 40) & (frames <= 52)
+    middle = [forearm, Q.identity((len(frames),))]
+    bad_arm, bad_hand = engine.add_twist(
+        arm, hand, rig.chain_geometry(obj.data, chain), np.where(rows, np.radians(120.0), 0.0), middle
+    )
+    write_quats(obj, "LeftArm", bad_arm, rows)
+    write_quats(obj, "LeftHand", bad_hand, rows)
+    window = frames[(frames >= 36) & (frames <= 56)]
+    hand_before = hand_matrices(obj, window)
+
+    assert run(obj) == {"FINISHED"}
+    assert np.degrees(Q.angle_between(bone_quats(obj, "LeftArm")[1], arm)).max() < 1.0
+    assert np.degrees(Q.angle_between(hand_matrices(obj, window), hand_before)).max() < 0.01
+    res = obj.animation_data.action.twist_refiner_results.intervals
+    corrected = [(iv.bone, iv.child, iv.frame_start, iv.frame_end) for iv in res if iv.status == "CORRECTED"]
+    assert corrected == [("LeftArm", "LeftHand", 40, 52)]
+
+
 def test_a_hinge_chain_whose_middle_bone_twists_is_left_alone_and_said_so(clip) -> None:
     from twist_refiner import refine
 

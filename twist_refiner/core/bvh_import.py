@@ -26,7 +26,7 @@ import numpy as np
 from . import bvh as B
 from . import quaternion as Q
 from . import rest as rest_geometry
-from .chains import BoneRecord, Chain
+from .chains import BoneRecord, Chain, chain_problem
 from .engine import ChainGeometry
 
 ZERO_LENGTH = 0.001
@@ -73,6 +73,11 @@ class ImportedRig:
 
     def index(self, name: str) -> int:
         return self.names.index(name)
+
+    def parent_of(self, name: str) -> str | None:
+        """The bone's parent's name, None at a root (`chains.ParentOf`)."""
+        p = int(self.parents[self.index(name)])
+        return self.names[p] if p >= 0 else None
 
 
 def bone_names(clip: B.BVH) -> list[str]:
@@ -180,31 +185,14 @@ def pose_rotations(clip: B.BVH, rig: ImportedRig, indices: Sequence[int]) -> np.
     return B.pose_from_local(rig.rest[list(indices)][:, None], clip.local_rotations_of(indices))
 
 
-def between(rig: ImportedRig, parent: int, child: int) -> list[int] | None:
-    """Bones strictly between `parent` and `child`, child-first; None when `child` is not below `parent`."""
-    out = []
-    bone = int(rig.parents[child])
-    while bone >= 0 and bone != parent:
-        out.append(bone)
-        bone = int(rig.parents[bone])
-    return out if bone >= 0 else None
-
-
 def chain_geometry(rig: ImportedRig, chain: Chain) -> ChainGeometry:
     """The chain's rest geometry on the armature the importer makes, in its bone frames (the frames
     `pose_rotations` are in), by `rest.chain_geometry`; ValueError with the reason when its bones
     cannot give one."""
-    missing = [n for n in (chain.parent, chain.child, chain.grandchild) if n and n not in rig.names]
-    if missing:
-        raise ValueError("the armature has no bone named " + ", ".join(f'"{n}"' for n in missing))
-    if chain.parent == chain.child:
-        raise ValueError(f'"{chain.parent}" is both parent and child')
+    problem = chain_problem(rig.names, rig.parent_of, chain)
+    if problem:
+        raise ValueError(problem)
     p, c = rig.index(chain.parent), rig.index(chain.child)
-    inside = between(rig, p, c)
-    if inside is None:
-        raise ValueError(f'"{chain.child}" is not below "{chain.parent}" in the hierarchy')
-    if chain.middle and tuple(rig.names[i] for i in inside[::-1]) != chain.middle:
-        raise ValueError("its middle bones are not the bones between parent and child")
     g = rig.heads[rig.index(chain.grandchild)] if chain.grandchild else None
     middle = tuple((rig.matrices[rig.index(m)], rig.heads[rig.index(m)]) for m in chain.middle)
     branches = int(np.count_nonzero(rig.parents == c)) > 1

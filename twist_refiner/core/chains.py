@@ -12,7 +12,7 @@ names say nothing, mirrored limbs are found in the hierarchy instead.
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Container, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -53,6 +53,68 @@ class Chain:
     def label(self) -> str:
         """'RightArm > RightForeArm > RightHand': how the UI and reports name the chain."""
         return " > ".join(self.bones)
+
+
+ParentOf = Callable[[str], "str | None"]
+"""A rig's parent links: the name of a bone's parent, None at a root."""
+
+
+def bones_between(parent_of: ParentOf, parent: str, child: str) -> tuple[str, ...] | None:
+    """The bones strictly between `parent` and `child`, root-first as `Chain.middle` lists them;
+    None when `child` is not below `parent`."""
+    names = []
+    bone = parent_of(child)
+    while bone is not None and bone != parent:
+        names.append(bone)
+        bone = parent_of(bone)
+    return tuple(reversed(names)) if bone is not None else None
+
+
+def chain_problem(names: Container[str], parent_of: ParentOf, chain: Chain, rig: str = "the armature") -> str | None:
+    """Why `chain` cannot be refined on a rig with these bones and links, or None when it can;
+    every entry point checks a chain here, so a chain is judged alike in Blender and without it.
+    `rig` names the rig in the message."""
+    if not chain.parent or not chain.child:
+        return "Chain needs a parent and a child bone"
+    missing = [n for n in (chain.parent, chain.child, chain.grandchild) if n and n not in names]
+    if missing:
+        return f"{rig} has no bone named " + ", ".join(f'"{n}"' for n in missing)
+    if chain.parent == chain.child:
+        return f'"{chain.parent}" is both parent and child'
+    inside = bones_between(parent_of, chain.parent, chain.child)
+    if inside is None:
+        return f'"{chain.child}" is not below "{chain.parent}" in the hierarchy'
+    if chain.middle and inside != chain.middle:
+        return "its middle bones are not the bones between parent and child"
+    return None
+
+
+def skip_note(chain: Chain, reason: str) -> str:
+    """The warning for a chain left out of a run, in the same words on every path."""
+    return f"Skipped chain {chain.label}: {reason}"
+
+
+def without_rotating_between(
+    chains: list[Chain], parent_of: ParentOf, rotates: Callable[[str], bool], warn: Callable[[str], None]
+) -> list[Chain]:
+    """The chains whose child can be held: across the bones between it and the parent only while
+    they keep their rest pose, so a direct chain over a rotating twist bone is left out and said
+    so; a chain across a hinge carries its middle bones along, rotating or not."""
+    kept = []
+    for chain in chains:
+        inside = () if chain.middle else bones_between(parent_of, chain.parent, chain.child) or ()
+        moving = [name for name in inside if rotates(name)]
+        if moving:
+            warn(skip_note(chain, ", ".join(f'"{n}"' for n in moving) + " between them rotates"))
+        else:
+            kept.append(chain)
+    return kept
+
+
+ALL_SPAN_ROTATING = (
+    "Every chain spans a rotating bone between parent and child; pick direct children in the Twist panel"
+)
+"""Why a run has no chain left after `without_rotating_between`."""
 
 
 @dataclass(frozen=True)

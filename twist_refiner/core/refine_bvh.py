@@ -19,9 +19,9 @@ import numpy as np
 from . import bvh as B
 from . import engine, outcome, rate_advice
 from . import quaternion as Q
-from .bvh_import import ImportedRig, between, chain_geometry, import_rig, pose_rotations
+from .bvh_import import ImportedRig, chain_geometry, import_rig, pose_rotations
 from .chain_forms import choose_forms
-from .chains import Chain, detect_chains
+from .chains import ALL_SPAN_ROTATING, Chain, detect_chains, skip_note, without_rotating_between
 from .text import plural
 
 FIRST_FRAME = 1
@@ -125,10 +125,6 @@ def detected_chains(clip: B.BVH, rig: ImportedRig | None = None) -> list[Chain]:
     return list(rig.derived.candidates)
 
 
-def _skip(chain: Chain, reason: str) -> str:
-    return f"Skipped chain {chain.label}: {reason}"
-
-
 def _geometry(rig: ImportedRig, chain: Chain) -> engine.ChainGeometry:
     """The chain's rest geometry, made once per rig; ValueError with the reason when its bones cannot give one."""
     made = rig.derived.geometries
@@ -145,7 +141,7 @@ def _usable(clip: B.BVH, rig: ImportedRig, chains: list[Chain], name: str, warni
         try:
             geometries[chain] = _geometry(rig, chain)
         except ValueError as exc:
-            warnings.append(_skip(chain, str(exc)))
+            warnings.append(skip_note(chain, str(exc)))
     chains = [c for c in chains if c in geometries]
 
     def rotates(i: int) -> bool:
@@ -160,19 +156,9 @@ def _usable(clip: B.BVH, rig: ImportedRig, chains: list[Chain], name: str, warni
     if len(used) < len(chains):
         names = ", ".join(f"{c.parent} > {c.child}" for c in chains if c not in used)
         warnings.append(f"Skipped chains without rotation keys: {names}")
-    kept = []
-    for chain in used:
-        # A chain across a hinge carries its middle bones along, rotating or not.
-        inside = [] if chain.middle else between(rig, rig.index(chain.parent), rig.index(chain.child))
-        moving = [i for i in inside if rotates(i)]
-        if moving:
-            warnings.append(_skip(chain, ", ".join(f'"{rig.names[i]}"' for i in moving) + " between them rotates"))
-        else:
-            kept.append(chain)
+    kept = without_rotating_between(used, rig.parent_of, lambda name: rotates(rig.index(name)), warnings.append)
     if not kept:
-        raise RefineError(
-            "Every chain spans a rotating bone between parent and child; pick direct children in the Twist panel"
-        )
+        raise RefineError(ALL_SPAN_ROTATING)
     return kept, {c: geometries[c] for c in kept}
 
 
