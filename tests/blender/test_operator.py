@@ -441,22 +441,29 @@ def test_an_error_across_the_elbow_is_removed_through_the_operator(clip, rotate_
     rig_chains.fill(obj.data, [ARM, HINGE_ARM])
     item = obj.data.twist_refiner_chains.chains[1]
     assert item.form == "HINGE" and rig_chains.stored_chains(obj.data)[1] == HINGE_ARM
-    frames, arm = bone_quats(obj, "LeftArm")
     _frames, forearm = bone_quats(obj, "LeftForeArm")
+    assert_refined_across_the_hinge(obj, HINGE_ARM, [forearm])
+
+
+def assert_refined_across_the_hinge(obj, chain: Chain, middle: list[np.ndarray]) -> None:
+    """A 120° roll error on frames 40-52, the hand turned back across the middle bones (their
+    rotations `middle`): the operator restores the upper arm, leaves the middle bones' keys as they
+    were and keeps the hand's evaluated orientation."""
+    frames, arm = bone_quats(obj, "LeftArm")
     _frames, hand = bone_quats(obj, "LeftHand")
     rows = (frames >= 40) & (frames <= 52)
     bad_arm, bad_hand = engine.add_twist(
-        arm, hand, rig.chain_geometry(obj.data, HINGE_ARM), np.where(rows, np.radians(120.0), 0.0), [forearm]
+        arm, hand, rig.chain_geometry(obj.data, chain), np.where(rows, np.radians(120.0), 0.0), middle
     )
     write_quats(obj, "LeftArm", bad_arm, rows)
     write_quats(obj, "LeftHand", bad_hand, rows)
     window = frames[(frames >= 36) & (frames <= 56)]
     hand_before = hand_matrices(obj, window)
-    forearm_keys = {k: v for k, v in snapshot(obj).items() if '"LeftForeArm"' in k[0]}
+    middle_keys = {k: v for k, v in snapshot(obj).items() if any(f'"{m}"' in k[0] for m in chain.middle)}
 
     assert run(obj) == {"FINISHED"}
-    after = {k: v for k, v in snapshot(obj).items() if '"LeftForeArm"' in k[0]}
-    assert_same(forearm_keys, after)  # the hinge's own keys are untouched
+    after = {k: v for k, v in snapshot(obj).items() if any(f'"{m}"' in k[0] for m in chain.middle)}
+    assert_same(middle_keys, after)  # the hinge's own keys are untouched
     assert np.degrees(Q.angle_between(bone_quats(obj, "LeftArm")[1], arm)).max() < 1.0
     assert np.degrees(Q.angle_between(hand_matrices(obj, window), hand_before)).max() < 0.01
     res = obj.animation_data.action.twist_refiner_results.intervals
@@ -488,25 +495,8 @@ def test_an_error_across_an_elbow_of_two_bones_is_removed(clip) -> None:
     chain = Chain("LeftArm", "LeftHand", middle=("LeftForeArm", "LeftForeArmRoll"))
     assert rig_chains.chain_of(obj.data, "LeftArm", "LeftHand", None, "HINGE") == chain
     rig_chains.fill(obj.data, [chain])
-    frames, arm = bone_quats(obj, "LeftArm")
-    _frames, forearm = bone_quats(obj, "LeftForeArm")
-    _frames, hand = bone_quats(obj, "LeftHand")
-    rows = (frames >= 40) & (frames <= 52)
-    middle = [forearm, Q.identity((len(frames),))]
-    bad_arm, bad_hand = engine.add_twist(
-        arm, hand, rig.chain_geometry(obj.data, chain), np.where(rows, np.radians(120.0), 0.0), middle
-    )
-    write_quats(obj, "LeftArm", bad_arm, rows)
-    write_quats(obj, "LeftHand", bad_hand, rows)
-    window = frames[(frames >= 36) & (frames <= 56)]
-    hand_before = hand_matrices(obj, window)
-
-    assert run(obj) == {"FINISHED"}
-    assert np.degrees(Q.angle_between(bone_quats(obj, "LeftArm")[1], arm)).max() < 1.0
-    assert np.degrees(Q.angle_between(hand_matrices(obj, window), hand_before)).max() < 0.01
-    res = obj.animation_data.action.twist_refiner_results.intervals
-    corrected = [(iv.bone, iv.child, iv.frame_start, iv.frame_end) for iv in res if iv.status == "CORRECTED"]
-    assert corrected == [("LeftArm", "LeftHand", 40, 52)]
+    frames, forearm = bone_quats(obj, "LeftForeArm")
+    assert_refined_across_the_hinge(obj, chain, [forearm, Q.identity((len(frames),))])
 
 
 def test_a_hinge_chain_whose_middle_bone_twists_is_left_alone_and_said_so(clip) -> None:
