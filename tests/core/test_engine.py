@@ -206,6 +206,33 @@ def test_paper_estimator_fails_near_collinear_where_kinematic_does_not():
     assert metrics.error_degrees(kinematic.parent, parent).max() < 1.0
 
 
+def test_the_paper_estimator_gives_float32_and_float64_rest_geometry_the_same_intervals():
+    # A knee-like chain straight along the axis at rest, held exactly straight (the child's rotation
+    # zero) on a T-pose frame and over two spans, as CMU clips hold knees, and bent 20° otherwise,
+    # while the parent twists 1.5° a frame (above τ = 1°). Where the limb is straight, Eq. 11's
+    # azimuth is rounding, which float32 rest matrices (Blender's) and float64 ones decide apart;
+    # it must neither flag nor differ between them, and the injected errors must be found in both.
+    n = 480
+    rest = Q.from_axis_angle(Q.normalize_vector(np.array([0.2, -0.5, 0.8])), np.radians(70.0))
+    axis = Q.normalize_vector(np.array([0.3, 0.9, -0.2]))
+    along_child = Q.rotate(Q.conjugate(rest), axis)
+    straight = np.zeros(n, dtype=bool)
+    straight[[0, *range(100, 140), *range(300, 330)]] = True
+    child = Q.from_axis_angle(Q.perpendicular(along_child), np.where(straight, 0.0, np.radians(20.0)))
+    rate = np.full(n, np.radians(1.5))
+    rate[190:221] = rate[390:416] = 0.0
+    parent = Q.from_axis_angle(axis, np.cumsum(rate))
+    exact = engine.ChainGeometry(axis, rest, along_child)
+    offset = np.zeros(n)
+    offset[200:211], offset[400:406] = np.radians(60.0), np.radians(-90.0)
+    bad_p, bad_c = engine.add_twist(parent, child, exact, offset)
+    rounded = engine.ChainGeometry(*(np.asarray(x, dtype=np.float32).astype(float) for x in (axis, rest, along_child)))
+    paper = engine.RefineSettings(estimator="paper")
+    for geometry in (exact, rounded):
+        result = engine.refine_chain(bad_p, bad_c, geometry, fps=120.0, settings=paper)
+        assert [(iv.first, iv.last) for iv in result.intervals] == [(200, 210), (400, 405)]
+
+
 @pytest.mark.parametrize("n", [0, 1, 2])
 def test_one_or_two_frames_are_returned_unchanged(n):
     parent, child = limb_motion(1.0, 120.0)

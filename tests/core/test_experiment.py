@@ -108,8 +108,9 @@ def test_default_estimator_meets_the_accuracy_goals_on_cmu(cmu_paths):
 @pytest.mark.cmu
 def test_paper_estimator_reproduces_the_published_method(cmu_paths):
     # With the T-pose frame the conversion adds taken out, the faithful Eq. 13 lands near
-    # the published FSR 94.81% and MAE 8.91°; with it left in, the T-pose jump is taken
-    # for an error and its offset is carried through the clip.
+    # the published FSR 94.81% and MAE 8.91°. Left in, the T-pose jump is not taken for an
+    # error: on that frame the arms and legs lie straight along their axes, where Eq. 11's
+    # azimuth is unknown (engine.AZIMUTH_FLOOR), so no offset is carried through the clip.
     trimmed = experiment.run(experiment.load(cmu_paths, drop_first=1), estimators=("paper",), protocols=("plain",))[
         "plain"
     ]["paper"]
@@ -118,7 +119,7 @@ def test_paper_estimator_reproduces_the_published_method(cmu_paths):
     full = experiment.run(experiment.load(cmu_paths[:20]), estimators=("paper",), protocols=("plain",))["plain"][
         "paper"
     ]
-    assert full.clean.summary()["max"] > 10.0
+    assert full.clean.summary()["max"] < 1e-6
 
 
 REAL_EVENTS = [("05_13", 434, 444), ("05_13", 476, 484), ("05_03", 53, 56), ("05_06", 530, 533), ("05_08", 246, 249)]

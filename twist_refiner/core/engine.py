@@ -253,8 +253,20 @@ def kinematic_changes(parent: np.ndarray, child: np.ndarray, geometry: ChainGeom
     return counter, common, other
 
 
+AZIMUTH_FLOOR = 1e-3
+"""Least |v⊥| / |v| (the sine of the grandchild vector's angle to the axis, 0.06°) at which Eq. 11's
+azimuth is known. Float32 rest matrices move v⊥ by ~1e-7, so above this ψ carries at most ~1e-4 rad
+(0.006°) of rounding, far below τ; below it rounding decides ψ. In the 98 CMU clips 5,736 of 1.2
+million chain frames fall below: 5,727 with the child's rotation exactly zero (the T-pose frame, a
+knee or elbow the file holds straight), 9 within 0.06° of straight along the axis."""
+
+
 def paper_changes(parent: np.ndarray, child: np.ndarray, geometry: ChainGeometry):
-    """Parent twist change (Eq. 2-9) and child azimuth change (Eq. 10-12), radians, (T-1,)."""
+    """Parent twist change (Eq. 2-9) and child azimuth change (Eq. 10-12), radians, (T-1,).
+
+    A step with either frame's azimuth below AZIMUTH_FLOOR has an unknown child change, NaN:
+    where the limb lies along the axis, rounding of the rest matrices would decide it, and Eq. 13
+    needs both changes to flag (its comparisons are false for NaN)."""
     a = Q.normalize_vector(geometry.axis)
     theta_p = Q.twist_angle(parent, a)
     in_parent = Q.multiply(geometry.child_rest, child)
@@ -263,11 +275,14 @@ def paper_changes(parent: np.ndarray, child: np.ndarray, geometry: ChainGeometry
     e2 = Q.cross(a, e1)
     v_perp = v - Q.along(v, a)[:, None] * a
     psi = np.arctan2(Q.along(v_perp, e2), Q.along(v_perp, e1))
-    return Q.wrap(np.diff(theta_p)), Q.wrap(np.diff(psi))
+    known = np.linalg.norm(v_perp, axis=-1) >= AZIMUTH_FLOOR * np.linalg.norm(v, axis=-1)
+    d_child = np.where(known[1:] & known[:-1], Q.wrap(np.diff(psi)), np.nan)
+    return Q.wrap(np.diff(theta_p)), d_child
 
 
 def _paper_offset(d_parent: np.ndarray, d_child: np.ndarray, tau: float):
-    """Eq. 13: per-step error and its running sum, with the evidence ratio per step."""
+    """Eq. 13: per-step error and its running sum, with the evidence ratio per step (an unknown,
+    NaN, child change neither flags nor gives a ratio)."""
     smaller = np.minimum(np.abs(d_parent), np.abs(d_child))
     flagged = (d_parent * d_child < 0.0) & (smaller > tau)
     err = np.where(flagged, np.sign(d_parent) * smaller, 0.0)
