@@ -213,12 +213,13 @@ PAPER_CLIPS = 12
 
 
 @pytest.mark.cmu
-def test_the_experiment_and_both_paths_give_the_hands_chains_the_same_paper_intervals(import_bvh, cmu_dir, tmp_path):
-    """The paper's protocol (its injected errors, its parent-child chains pinned, its estimator) on
-    the forearm > hand chains, whose grandchild vector the experiment and the batch read differently
-    before: the experiment, Blender's importer with `refine_object`, and the BVH path list the same
-    intervals. (Other chains can differ by float32 rest matrices where the paper's azimuth is
-    ill-conditioned, a limb straight along the axis: README, Accuracy.)"""
+def test_the_experiment_and_both_paths_give_every_chain_the_same_paper_intervals(import_bvh, cmu_dir, tmp_path):
+    """The paper's protocol (its injected errors, its parent-child chains pinned, its estimator),
+    the T-pose frame Hahne's release adds left in: the experiment, Blender's importer with
+    `refine_object` (float32 rest matrices), and the BVH path (float64) list the same intervals on
+    every chain. Where a limb lies straight along the axis (that T-pose, a knee the file holds
+    straight) Eq. 11's azimuth is rounding and the step cannot flag (engine.AZIMUTH_FLOOR); before,
+    those steps' flags differed between the paths."""
     if bpy.app.version < (4, 5, 0):
         pytest.skip("Blender 4.2's importer gives a hand (several children) another rest frame (bvh_import)")
     paths = sorted(cmu_dir.glob("*.bvh"))[:PAPER_CLIPS]
@@ -227,21 +228,18 @@ def test_the_experiment_and_both_paths_give_the_hands_chains_the_same_paper_inte
     rng = np.random.default_rng(0)
     found = 0
     for path in paths:
-        clip = B.read(path)
-        # Without the T-pose frame Hahne's release adds: on its whole-pose jump the paper's flags
-        # hang on rounding (a twist step near 180°, limbs straight along the axis).
-        clip = B.BVH(clip.joints, clip.frame_time, clip.motion[1:].copy())
-        twisted, _errors, _columns = sample.with_twist_errors(clip, rng)
+        twisted, _errors, _columns = sample.with_twist_errors(B.read(path), rng)
         src = tmp_path / path.name
         B.write(src, twisted)
         skel = experiment.bvh_skeleton(twisted)
         _x, results = engine.refine_chains(skel.rotations, skel.chains, skel.geometries, fps=skel.fps, settings=PAPER)
         _chains, summary, _clip, _keyed = blender_path(import_bvh, src, "NATIVE", PAPER, skel.chains)
         direct = refine_bvh.refine_bvh(B.read(src), PAPER, chains=skel.chains)
-        for chain in (c for c in skel.chains if len(twisted.children(twisted.index(c.child))) > 1):
+        for chain in skel.chains:
             ours = [(iv.first + 1, iv.last + 1) for iv in results[chain].intervals]
-            assert [(iv.frame_start, iv.frame_end) for iv in summary.intervals[chain]] == ours, (path.name, chain)
-            assert [(iv.frame_start, iv.frame_end) for iv in direct.intervals[chain]] == ours, (path.name, chain)
+            for layer in (summary, direct):
+                got = [(iv.frame_start, iv.frame_end) for iv in layer.intervals.get(chain, [])]
+                assert got == ours, (path.name, chain)
             found += len(ours)
         bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
     assert found > 0
