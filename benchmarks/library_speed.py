@@ -7,11 +7,14 @@ Over the CMU clips in ../shared/data/cmu (all 98 by default, each with seeded in
 twist errors, as the tests draw them), every run exactly as a user starts it:
 1. `batch.py --bvh-through-blender --jobs 1` (Blender's importer) and `batch.py --jobs 1`
    (the BVH path): files/s and their ratio;
-2. the BVH path at `--jobs 2` against `--jobs 1`;
-   1 and 2 in ROUNDS rounds: a Blender path run, then PAIRS pairs of BVH path runs at --jobs 1
-   and 2 in turn, so that a drift of the machine's speed (here it can change a run by a quarter
-   within minutes) falls on the runs compared alike; every ratio is printed, then their medians;
-   each run also prints the CPU time other processes on the machine used meanwhile;
+2. the BVH path at `--jobs 2` against `--jobs 1`, and two `--jobs 1` runs at once against one
+   alone: what the machine itself gives two processes that share nothing (where its two CPUs
+   share a physical core, or the host is busy, that is well under 2x), the most --jobs 2 can reach;
+   1 and 2 in ROUNDS rounds: a Blender path run, then PAIRS times the BVH path at --jobs 1, at
+   --jobs 2 and twice at once, in turn, so that a drift of the machine's speed (here it can change
+   a run by a quarter within minutes) falls on the runs compared alike; every ratio is printed,
+   then their medians; each run also prints the CPU time other processes on the machine used
+   meanwhile;
 3. peak RSS of the batch process (`--jobs 1`) over the clips, and over the same clips listed
    REPEAT times (REPEAT folders of links, `--recursive`): memory must stay flat; then those files
    at `--jobs 2`, where a worker's start weighs less than on 98 clips;
@@ -65,22 +68,43 @@ class Run(NamedTuple):
     report: dict
     rss: float  # the batch process's peak RSS, MB
     others: float | None  # CPU seconds other processes on this machine used meanwhile (None: not known here)
+    cpu: float = 0.0  # CPU seconds the batch process used
 
 
 def batch(args: list[str], out: Path, work: Path) -> Run:
     """Run the batch script."""
+    return _finish(*_launch(args, out, work))
+
+
+def side_by_side(args: list[str], outs: tuple[Path, Path], work: Path) -> tuple[Run, Run]:
+    """Two runs of the batch script at once, each in its own process: what the machine gives two
+    processes that share nothing, the most `--jobs 2` can reach on it."""
+    started = [_launch(args, out, work) for out in outs]
+    first, second = (_finish(*s) for s in started)
+    if first.others is None or second.others is None:
+        return first, second
+    # Each ran while the other did: its "others" holds the other's CPU time.
+    return first._replace(others=first.others - second.cpu), second._replace(others=second.others - first.cpu)
+
+
+def _launch(args: list[str], out: Path, work: Path):
     report = work / f"{out.name}.json"
     command = [sys.executable, "twist_refiner/batch.py", "--", *args, "--output", str(out), "--report", str(report)]
     before = machine_cpu()
     proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    return proc, report, before
+
+
+def _finish(proc: subprocess.Popen, report: Path, before: float | None) -> Run:
     _, status, usage = os.wait4(proc.pid, 0)
     after = machine_cpu()
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode not in (0, 1):
         raise SystemExit(f"batch failed ({proc.returncode}): {proc.stderr.read().decode()[-2000:]}")
     proc.stderr.close()
-    others = None if before is None or after is None else after - before - usage.ru_utime - usage.ru_stime
-    return Run(json.loads(report.read_text()), usage.ru_maxrss / 1024.0, others)
+    cpu = usage.ru_utime + usage.ru_stime
+    others = None if before is None or after is None else after - before - cpu
+    return Run(json.loads(report.read_text()), usage.ru_maxrss / 1024.0, others, cpu)
 
 
 def machine_cpu() -> float | None:
@@ -155,12 +179,12 @@ def rate(report: dict) -> float:
 
 
 def speed_rounds(clips: Path, work: Path, rounds: int, pairs: int) -> float:
-    """`rounds` times: the Blender path once, then the BVH path at --jobs 1 and at --jobs 2 in turn,
-    `pairs` times; prints each run, the ratios (a round's BVH runs against its Blender run, each
-    --jobs 2 run against the --jobs 1 run before it) and their medians. Returns the BVH path's
-    peak RSS at --jobs 1 (MB)."""
+    """`rounds` times: the Blender path once, then `pairs` times the BVH path at --jobs 1, at
+    --jobs 2 and as two --jobs 1 runs at once, in turn; prints each run, the ratios (a round's BVH
+    runs against its Blender run, each --jobs 2 run and each pair of runs at once against the
+    --jobs 1 run before it) and their medians. Returns the BVH path's peak RSS at --jobs 1 (MB)."""
     print(f"{'round':<6} {'run':<28} {'wall s':>7} {'files/s':>8} {'peak RSS MB':>12} {'others CPU s':>13}")
-    ratios, jobs, rss = [], [], 0.0
+    ratios, jobs, machine, rss = [], [], [], 0.0
     for k in range(rounds):
         blender = batch([str(clips), "--bvh-through-blender"], work / f"blender{k}", work)
         _show(k, "Blender path, --jobs 1", blender)
@@ -169,18 +193,31 @@ def speed_rounds(clips: Path, work: Path, rounds: int, pairs: int) -> float:
             first, second = work / f"direct1_{k}_{n}", work / f"direct2_{k}_{n}"
             one = batch([str(clips)], first, work)
             two = batch([str(clips), "--jobs", "2"], second, work)
+            apart = (work / f"apart_a_{k}_{n}", work / f"apart_b_{k}_{n}")
+            at_once = side_by_side([str(clips)], apart, work)
             _show(k, "BVH path, --jobs 1", one)
             _show(k, "BVH path, --jobs 2", two)
+            _show(k, "two --jobs 1 runs at once", at_once[0])
+            _show(k, "", at_once[1])
             same = digests(first) == digests(second)
             ratios.append(rate(one.report) / rate(blender.report))
             jobs.append(rate(two.report) / rate(one.report))
+            machine.append(sum(rate(r.report) for r in at_once) / rate(one.report))
             rss = one.rss
-            print(f"{'':<6} {ratios[-1]:.1f}x the Blender path; --jobs 2 {jobs[-1]:.2f}x --jobs 1; same files: {same}")
-            shutil.rmtree(second, ignore_errors=True)
+            print(
+                f"{'':<6} {ratios[-1]:.1f}x the Blender path; --jobs 2 {jobs[-1]:.2f}x --jobs 1, two runs at once "
+                f"{machine[-1]:.2f}x; same files: {same}"
+            )
+            for folder in (second, *apart):
+                shutil.rmtree(folder, ignore_errors=True)
             if (k, n) != (0, 0):
                 shutil.rmtree(first, ignore_errors=True)
     print(f"BVH path / Blender path at --jobs 1, median of {len(ratios)}: {np.median(ratios):.1f}x (goal 10x)")
     print(f"BVH path --jobs 2 / --jobs 1, median of {len(jobs)}: {np.median(jobs):.2f}x (goal 1.8x)")
+    print(
+        f"two --jobs 1 runs at once / one alone, median of {len(machine)}: {np.median(machine):.2f}x "
+        f"(what this machine gives two processes); --jobs 2 reaches {np.median(np.divide(jobs, machine)):.0%} of it"
+    )
     return rss
 
 
