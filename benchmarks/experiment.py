@@ -7,7 +7,8 @@ FOLDER defaults to ../shared/data/cmu beside the repository. Needs numpy only. P
 side in one run: the paper's protocol (published figures, both estimators, natural motion,
 60 and 30 fps, the paper's chains and every chain), the hinge-crossing protocol (both
 estimators at 120, 60 and 30 fps, natural motion), every interval found in the clips without
-injection with its evidence, the known real events, and the core's throughput.
+injection with its evidence, the known real events, the roll flips an independent scan finds
+(`flip_scan`) and what the engine makes of them, and the core's throughput.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from twist_refiner.core import bvh, engine, experiment  # noqa: E402
+from twist_refiner.core import bvh, engine, experiment, flip_scan  # noqa: E402
 
 PAPER_JOINTS = ("Shoulder", "Arm", "ForeArm", "UpLeg", "Leg")
 THROUGHPUT_PASSES = 7
@@ -154,9 +155,13 @@ def real_data(paths) -> None:
     print("| " + " | ".join((*header, "sum °", "hinge °")) + " |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     found = corrected = 0
+    flips = []
     for path in paths:
-        skel = experiment.load([path])[0]
-        for r in experiment.real_intervals(skel)[0]:
+        clip = bvh.read(path)
+        skel = experiment.bvh_skeleton(clip, path.stem)
+        listed, refined = experiment.real_intervals(skel)
+        flips += experiment.check_flips(skel, clip, listed, refined)
+        for r in listed:
             iv = r.interval
             found += 1
             corrected += iv.corrected
@@ -183,6 +188,38 @@ def real_data(paths) -> None:
             f"| {name} | {first}-{last} | {'yes' if check.flagged else 'no'} | {'yes' if check.corrected else 'no'} | "
             f"{step} | {check.child_moved:.2e} |"
         )
+    flip_table(flips)
+
+
+def flip_table(checks) -> None:
+    """The roll flips the independent scan finds (`flip_scan`), how many the engine flags and corrects,
+    and each one it does not correct, with its evidence."""
+    flagged = sum(c.flagged for c in checks)
+    corrected = sum(c.corrected for c in checks)
+    print(
+        f"\nEvents found by the independent scan (flip_scan: parent twist >= {flip_scan.FLIP_TWIST:g}° within "
+        f"{flip_scan.FLIP_SECONDS:g} s, the child across the hinge cancelling >= {1 - flip_scan.CANCEL_SHARE:.0%}, "
+        f"hinge bent <= {flip_scan.STRAIGHT:g}°): {len(checks)}, flagged {flagged}, corrected {corrected}"
+    )
+    for title, rows in (
+        ("not flagged", [c for c in checks if not c.flagged]),
+        ("flagged, not corrected", [c for c in checks if c.flagged and not c.corrected]),
+    ):
+        print(f"\nScan events {title}: {len(rows)}\n")
+        head = ("clip", "chain", "frames", "parent twist °", "child twist °", "sum change °", "hinge °", "after °")
+        print("| " + " | ".join((*head, "intervals")) + " |")
+        print("|---|---|---|---|---|---|---|---|---|")
+        for c in rows:
+            f = c.flip
+            listed = ", ".join(
+                f"{iv.first}-{iv.last} {iv.peak:.0f}° {iv.held or 'corrected'} {iv.confidence:.2f}"
+                for iv in c.intervals
+            )
+            print(
+                f"| {f.clip} | {f.chain.parent} | {f.first}-{f.last} | {f.parent[0]:.0f} -> {f.parent[1]:.0f} | "
+                f"{f.child[0]:.0f} -> {f.child[1]:.0f} | {f.sum_change:.1f} | {f.bend:.0f} | {c.residual:.0f} | "
+                f"{listed or '-'} |"
+            )
 
 
 def main(argv=None) -> int:

@@ -142,6 +142,23 @@ def test_real_roll_flips_across_the_elbow_are_flagged_and_cleanly_corrected(cmu_
 
 
 @pytest.mark.cmu
+@pytest.mark.parametrize(("name", "first", "last"), REAL_EVENTS)
+def test_the_independent_scan_finds_the_known_roll_flips(cmu_paths, name, first, last):
+    from twist_refiner.core import bvh, flip_scan
+
+    path = cmu_paths[0].parent / f"{name}.bvh"
+    if not path.exists():
+        pytest.skip(f"{name}.bvh is not in {path.parent}")
+    clip = bvh.read(path)
+    flips = flip_scan.scan(clip, experiment.bvh_skeleton(clip, name).hinges, name)
+    hits = [f for f in flips if f.chain.parent == "RightArm" and f.first < last and f.last > first]
+    assert len(hits) == 1, flips
+    flip = hits[0]
+    assert abs(flip.parent_change) >= 60.0 and flip.bend <= flip_scan.STRAIGHT
+    assert flip_scan.cancels(flip.sum_change, flip.parent_change)
+
+
+@pytest.mark.cmu
 @pytest.mark.parametrize("every", [1, 4])
 def test_an_error_across_the_elbow_of_a_real_clip_is_removed_with_the_hand_kept(cmu_paths, every):
     # 120 and 30 fps: the upper arm's roll offset by 40° for 12 frames (0.1 s at 120 fps,

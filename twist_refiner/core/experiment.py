@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from . import bvh as bvh_io
-from . import bvh_import, engine, metrics, synthetic
+from . import bvh_import, engine, flip_scan, metrics, synthetic
 from . import quaternion as Q
 from .chain_forms import choose_forms
 from .chains import Chain, detect_chains, with_hinges
@@ -333,6 +333,49 @@ def real_intervals(skel: Skeleton, settings: engine.RefineSettings | None = None
                 )
             )
     return out, refined
+
+
+@dataclass(frozen=True)
+class FlipCheck:
+    """What a default run made of a roll flip the independent scan (`flip_scan`) found.
+
+    flagged: an interval on the flip's chain overlaps its frames; corrected: one of those is
+    corrected and at least three quarters of the flip is gone (the residual within what the scan
+    allows the twist sum to move, `flip_scan.cancels`). residual: degrees, the parent's twist
+    change over the flip's frames after refining.
+    """
+
+    flip: flip_scan.Flip
+    intervals: tuple[engine.Interval, ...]
+    corrected: bool
+    residual: float
+
+    @property
+    def flagged(self) -> bool:
+        return bool(self.intervals)
+
+
+def check_flips(skel: Skeleton, clip: bvh_io.BVH, found=None, refined=None) -> list[FlipCheck]:
+    """Each roll flip the scan finds in the clip (as `skel` holds it), with what `real_intervals` made of it
+    (pass its `found` and `refined` when known)."""
+    flips = flip_scan.scan(clip, skel.hinges, skel.name)
+    if not flips:
+        return []
+    if found is None:
+        found, refined = real_intervals(skel)
+    local = skel.local(refined)
+    checks = []
+    for flip in flips:
+        hits = tuple(
+            r.interval
+            for r in found
+            if r.chain == flip.chain and r.interval.first <= flip.last and r.interval.last > flip.first
+        )
+        twist = flip_scan.twist_series(clip, flip.chain, local)[0]
+        residual = float(twist[flip.last] - twist[flip.first])
+        corrected = any(iv.corrected for iv in hits) and flip_scan.cancels(residual, flip.parent_change)
+        checks.append(FlipCheck(flip, hits, corrected, residual))
+    return checks
 
 
 @dataclass(frozen=True)
