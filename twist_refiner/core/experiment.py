@@ -369,7 +369,7 @@ def check_flips(skel: Skeleton, clip: bvh_io.BVH, found=None, refined=None) -> l
         hits = tuple(
             r.interval
             for r in found
-            if r.chain == flip.chain and r.interval.first <= flip.last and r.interval.last > flip.first
+            if r.chain == flip.chain and r.interval.first <= flip.last and r.interval.last >= flip.first
         )
         twist = flip_scan.twist_series(clip, flip.chain, local)[0]
         residual = float(twist[flip.last] - twist[flip.first])
