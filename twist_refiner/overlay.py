@@ -103,20 +103,23 @@ def _row(action):
 
 
 class _ChainKeys(NamedTuple):
-    """A chain's keyed rotations on the parent's frames; middle: the carried bones' (rest where unkeyed)."""
+    """A chain's keyed rotations on the parent's frames; middle: the carried bones', above: the bones'
+    above the parent in its split segment (rest where unkeyed)."""
 
     frames: np.ndarray
     parent: np.ndarray
     child: np.ndarray
     middle: list[np.ndarray]
+    above: list[np.ndarray]
 
 
 def _chain_keys(obj, channels, chain) -> _ChainKeys | None:
-    """The chain bones' keys, or None where parent, child and keyed middle bones are not keyed on the same frames."""
-    keys = [
-        action_data.read_bone(channels, obj.pose.bones[b], None) for b in (chain.parent, chain.child, *chain.middle)
-    ]
-    parent, child, middle = keys[0], keys[1], keys[2:]
+    """The chain bones' keys, or None where parent, child and keyed middle or above bones are not keyed
+    on the same frames."""
+    bones = (chain.parent, chain.child, *chain.middle, *chain.above)
+    keys = [action_data.read_bone(channels, obj.pose.bones[b], None) for b in bones]
+    parent, child = keys[0], keys[1]
+    middle, above = keys[2 : 2 + len(chain.middle)], keys[2 + len(chain.middle) :]
     if (
         parent is None
         or child is None
@@ -129,14 +132,18 @@ def _chain_keys(obj, channels, chain) -> _ChainKeys | None:
         parent.quaternions(),
         child.quaternions(),
         [rest if k is None else k.quaternions() for k in middle],
+        [rest if k is None else k.quaternions() for k in above],
     )
 
 
 def _twists(keys: _ChainKeys, geometry, parent: np.ndarray, child: np.ndarray) -> twist_plot.Series:
-    """The plotted twists; across a hinge the child's is that of the middle bones and the child together."""
+    """The plotted twists; across a hinge the child's is that of the middle bones and the child together,
+    and a parent in a split segment's is that of the bones above it and the parent together."""
     carry = engine.carried(geometry, keys.middle)
     composite = child if carry is None else Q.multiply(carry, child)
-    return twist_plot.twists(keys.frames, parent, composite, geometry)
+    lift = engine.lifted(geometry, keys.above)
+    reading = parent if lift is None else Q.multiply(lift, parent)
+    return twist_plot.twists(keys.frames, reading, composite, geometry)
 
 
 def _series(obj, channels, chain, geometry) -> twist_plot.Series | None:
@@ -165,6 +172,7 @@ def _preview(obj, channels, chain, geometry, row, scene) -> twist_plot.Series | 
         ),
         keep=[(int(rows[0]), int(rows[-1]))],
         middle=keys.middle,
+        above=keys.above,
     )
     share = weights(len(frames), [Span(int(rows[0]), int(rows[-1]), row.strength, row.ease)])
     new_parent, new_child = engine.add_twist(

@@ -254,7 +254,7 @@ def _samples(
     """The usable chains' rotations on one timeline (the union of their bones' keyed frames);
     a refine works from the kept original take when the keys are as the last run left them."""
     used, geometries, keys = usable
-    bones = list(dict.fromkeys(n for c in used for n in c.bones if keys[n] is not None))
+    bones = list(dict.fromkeys(n for c in used for n in c.reads if keys[n] is not None))
     for name in bones:
         if keys[name].filled:
             warn(f'"{name}": its rotation channels are keyed on different frames; worked on their union')
@@ -268,8 +268,8 @@ def _samples(
     for name in bones:
         bk = keys[name]
         rotations[name] = bk.quaternions() if np.array_equal(bk.frames, timeline) else bk.sample(timeline)
-    # A hinge chain's middle bone without rotation keys keeps its rest pose throughout.
-    for name in {m for c in used for m in c.middle if keys[m] is None}:
+    # A hinge chain's middle bone, or a bone above the parent, without rotation keys keeps its rest pose throughout.
+    for name in {m for c in used for m in (*c.middle, *c.above) if keys[m] is None}:
         rotations[name] = Q.identity((len(timeline),))
     obj, action, channels, limits = target.obj, target.action, target.channels, target.limits
     from_original = None if detect_only else _original_rotations(obj, action, channels, bones, keys, limits, timeline)
@@ -533,14 +533,14 @@ def _read_chain_keys(obj, channels, chains: list[Chain], limits, warn):
     chains without rotation keys); a chain with unreadable keys is skipped with a warning."""
     keys: dict[str, action_data.BoneKeys | None] = {}
     bad: dict[str, str] = {}
-    for name in dict.fromkeys(n for c in chains for n in c.bones):
+    for name in dict.fromkeys(n for c in chains for n in c.reads):
         try:
             keys[name] = action_data.read_bone(channels, obj.pose.bones[name], limits)
         except action_data.KeyDataError as exc:
             bad[name] = str(exc)
     used, unkeyed = [], []
     for chain in chains:
-        problem = next((bad[n] for n in chain.bones if n in bad), None)
+        problem = next((bad[n] for n in chain.reads if n in bad), None)
         if problem:
             warn(skip_note(chain, problem))
         elif keys[chain.parent] is None or keys[chain.child] is None:

@@ -75,6 +75,7 @@ def chain_geometry(armature: bpy.types.Armature, chain: Chain) -> ChainGeometry:
             np.array(bones[chain.grandchild].head_local, dtype=float) if chain.grandchild else None,
             tuple((_rotation(bones[m]), np.array(bones[m].head_local, dtype=float)) for m in chain.middle),
             child_branches=len(child.children) > 1,
+            above=tuple(_rotation(bones[a]) for a in chain.above),
         )
     except ValueError as exc:
         raise RigError(str(exc)) from None

@@ -15,7 +15,7 @@ import bpy
 import numpy as np
 
 from . import checks, rig
-from .core.chains import BoneRecord, Chain, ChainDetection, detect_chains
+from .core.chains import BoneRecord, Chain, ChainDetection, detect_chains, segment_above
 
 
 def bone_records(armature: bpy.types.Armature) -> list[BoneRecord]:
@@ -46,11 +46,13 @@ def item_chain(armature: bpy.types.Armature, item) -> Chain:
 
 def chain_of(armature: bpy.types.Armature, parent: str, child: str, grandchild: str | None, form: str) -> Chain:
     """The Chain of these bones in a form ('DIRECT' | 'HINGE'); across a hinge, the bones between
-    parent and child are its middle."""
+    parent and child are its middle. A parent that is a split segment's twist bone is read with the
+    bones above it, as detection gives it (`chains.segment_above`)."""
     middle = ()
     if form == "HINGE" and parent in armature.bones and child in armature.bones:
         middle = tuple(rig.between(armature, parent, child) or ())
-    return Chain(parent, child, grandchild, middle)
+    above = segment_above(rig.parent_of(armature), parent) if parent in armature.bones else ()
+    return Chain(parent, child, grandchild, middle, above)
 
 
 def is_automatic(armature: bpy.types.Armature) -> bool:

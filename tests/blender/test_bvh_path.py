@@ -318,3 +318,27 @@ def test_the_bvh_path_keeps_to_one_core_in_blenders_python():
     for _ in range(3):
         refine_bvh.refine_bvh(clip, name="walk")
     assert _other_threads_cpu() - before <= 2  # ticks of 10 ms: none but a stray one
+
+
+@pytest.mark.parametrize("mode", ["NATIVE", "QUATERNION"])
+def test_a_rig_with_in_line_twist_bones_refines_alike_through_blenders_importer(import_bvh, cmu_clip, tmp_path, mode):
+    """A Daz-like split of a CMU clip (`sample.split_twist_joints`) with roll errors on the twist
+    bones across the elbow and knee, and one of the real 05_13 with its elbow flip: Blender's
+    importer and the BVH path give the same chains (read with the bones above their parents),
+    intervals and refined rotations."""
+    from tests.core.helpers import daz_hinge_errors
+
+    _cmu, _daz, twisted, errors = daz_hinge_errors(cmu_clip("02_01"))
+    real = B.parse(B.dumps(sample.split_twist_joints(B.read(cmu_clip("05_13")))))
+    agreement = Agreement()
+    for name, clip in (("daz_errors.bvh", twisted), ("daz_05_13.bvh", real)):
+        src = tmp_path / name
+        B.write(src, clip)
+        compare(import_bvh, src, mode, engine.RefineSettings(), agreement)
+        chains, summary, _clip, _keyed = blender_path(import_bvh, src, mode, engine.RefineSettings())
+        assert any(c.above == ("lShldrBend",) and c.middle for c in chains)
+        if clip is twisted:
+            rows = [(iv.bone, iv.child, iv.frame_start - 1) for ivs in summary.intervals.values() for iv in ivs]
+            assert all((e.chain.parent, e.chain.child, e.first) in rows for e in errors)
+        bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    assert agreement.values > 0 and agreement.excess < TOLERANCE

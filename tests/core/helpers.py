@@ -82,6 +82,20 @@ def motion_tokens(text: str) -> np.ndarray:
     return np.array(text[B._motion_values_start(text) :].split())
 
 
+def daz_hinge_errors(path, seed: int = 0):
+    """A CMU clip on a Daz-like rig (`sample.split_twist_joints`), and a copy with roll errors on both
+    upper arms' twist bones, counter-rotated on the forearms' twist bones across the elbow, and on the
+    left thigh's twist bone, counter-rotated on the foot across the knee."""
+    cmu = B.read(path)
+    daz = B.parse(B.dumps(sample.split_twist_joints(cmu)))
+    chains = [Chain(f"{s}ShldrTwist", f"{s}ForearmTwist", f"{s}Hand", (f"{s}ForearmBend",)) for s in "lr"]
+    chains.append(Chain("lThighTwist", "lFoot", "lToe", ("lShin",)))
+    twisted, errors, columns = sample.with_twist_errors(
+        daz, np.random.default_rng(seed), chains=chains, targets=3, magnitude=(20.0, 120.0)
+    )
+    return cmu, daz, B.parse(B.dumps(twisted, columns)), errors
+
+
 # --- A limb in motion ---------------------------------------------------------------------
 
 AXIS = np.array([0.0, 1.0, 0.0])
@@ -276,14 +290,27 @@ def _nearest_child(names: dict[str, str], role: str) -> str | None:
     return nxt
 
 
+def roll_bone(family: Family, role: str, side: str) -> str | None:
+    """The bone that holds a role's roll: the role's own bone, or the named twist bone of a split
+    segment (Daz); None for a segment split into halves whose names do not say (Rigify, MakeHuman)."""
+    if role not in family.inline:
+        return fmt(family.names[role], side)
+    template = family.inline[role]
+    return fmt(template, side) if "twist" in template.lower() else None
+
+
 def expected_chains(family: Family) -> list[Chain]:
     names = family.names
     out = []
     for side in ("L", "R"):
         for roles in CHAIN_ROLES:
             if roles[0] in names and roles[1] in names:
+                parent = roll_bone(family, roles[0], side)
+                if parent is None:
+                    continue
                 grand = fmt(names[roles[2]], side) if roles[2] in names else None
-                out.append(Chain(fmt(names[roles[0]], side), fmt(names[roles[1]], side), grand))
+                above = (fmt(names[roles[0]], side),) if roles[0] in family.inline else ()
+                out.append(Chain(parent, fmt(names[roles[1]], side), grand, (), above))
     return out
 
 
@@ -364,6 +391,32 @@ FAMILIES: dict[str, Family] = {
         ],
     ),
     "rigify_org": Family(_rigify("ORG-")),
+    "makehuman": Family(
+        {
+            "hips": "root",
+            "spine": "spine04",
+            "chest": "spine01",
+            "neck": "neck01",
+            "head": "head",
+            "hip": "pelvis.{S}",
+            "shoulder": "clavicle.{S}",
+            "upper_arm": "upperarm01.{S}",
+            "forearm": "lowerarm01.{S}",
+            "hand": "wrist.{S}",
+            "finger": "finger3-1.{S}",
+            "thigh": "upperleg01.{S}",
+            "shin": "lowerleg01.{S}",
+            "foot": "foot.{S}",
+            "toe": "toe1-1.{S}",
+        },
+        inline={
+            "shoulder": "shoulder01.{S}",
+            "upper_arm": "upperarm02.{S}",
+            "forearm": "lowerarm02.{S}",
+            "thigh": "upperleg02.{S}",
+            "shin": "lowerleg02.{S}",
+        },
+    ),
     "unreal": Family(
         {
             "hips": "pelvis",

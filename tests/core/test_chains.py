@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from tests.core.helpers import CMU, FAMILIES, expected_chains, fmt, humanoid_bones, records
-from twist_refiner.core.chains import Chain, ChainDetection, detect_chains, parse_name
+from twist_refiner.core.chains import Chain, ChainDetection, chain_problem, detect_chains, parse_name, segment_above
 
 
 @pytest.mark.parametrize("family", sorted(FAMILIES))
@@ -24,10 +24,12 @@ def test_names_of_each_family(family: str) -> None:
     assert "chains from the bone names" in found.message
 
 
-@pytest.mark.parametrize("family", ["unreal", "character_creator", "biped", "dot_l", "daz_genesis8", "rigify_def"])
+@pytest.mark.parametrize("family", ["unreal", "character_creator", "biped", "dot_l", "rigify_def", "makehuman"])
 def test_twist_helpers_are_never_chain_bones(family: str) -> None:
+    """Leaf twist helpers, and the in-line halves of a split segment whose names do not say they roll."""
     spec = FAMILIES[family]
-    helper_names = {fmt(t, s) for t in [*spec.helpers, *spec.inline.values()] for s in "LR"}
+    inline = [t for t in spec.inline.values() if "twist" not in t.lower()]
+    helper_names = {fmt(t, s) for t in [*spec.helpers, *inline] for s in "LR"}
     found = detect_chains(records(humanoid_bones(spec)))
     used = {n for c in found for n in (c.parent, c.child, c.grandchild)}
     assert helper_names and not helper_names & used
@@ -50,7 +52,7 @@ def test_bone_order_does_not_matter() -> None:
 def test_def_preferred_over_org_and_controls_ignored() -> None:
     found = detect_chains(records(humanoid_bones(FAMILIES["rigify_def"])))
     assert all(n.startswith("DEF-") for c in found for n in (c.parent, c.child, c.grandchild))
-    assert Chain("DEF-upper_arm.L", "DEF-forearm.L", "DEF-hand.L") in found.chains
+    assert Chain("DEF-shoulder.L", "DEF-upper_arm.L", "DEF-forearm.L") in found.chains
 
 
 def test_hierarchy_fallback_on_unknown_names() -> None:
@@ -186,7 +188,7 @@ def test_detection_is_fast_on_a_big_rig() -> None:
     extra = [(f"MCH-extra{i}", bones[i % len(bones)][0], (0.0, 0.0, 1.0)) for i in range(800)]
     start = time.perf_counter()
     found = detect_chains(bones + extra)
-    assert len(found) == 10
+    assert found.chains == expected_chains(FAMILIES["rigify_def"])
     assert time.perf_counter() - start < 0.25
 
 
@@ -206,13 +208,52 @@ def test_hinge_chains_cross_the_elbow_and_knee() -> None:
     assert found.warnings == []
 
 
-def test_hinge_chains_carry_the_twist_helpers_between() -> None:
-    spec = FAMILIES["rigify_def"]
-    found = detect_chains(records(humanoid_bones(spec)))
-    arm = next(c for c in found.hinges if c.parent == "DEF-upper_arm.L")
-    assert arm.child == "DEF-hand.L" and "DEF-forearm.L" in arm.middle
-    assert arm.middle[-1].startswith("DEF-forearm") and arm.middle[0].startswith("DEF-upper_arm")  # root-first
-    assert len(found.hinges) == 4
+def test_split_segments_start_their_chains_at_the_twist_bone() -> None:
+    """Daz Genesis 8: the upper arm's roll is in lShldrTwist, the elbow (lForearmBend) a hinge, and
+    the counter-twist goes to lForearmTwist or, where that never twists, to the hand."""
+    found = detect_chains(records(humanoid_bones(FAMILIES["daz_genesis8"])))
+    assert [c.label for c in found.with_hinges() if c.parent.startswith("l")] == [
+        "lCollar > lShldrBend",
+        "lShldrTwist > lForearmBend",
+        "lShldrTwist > lForearmBend > lForearmTwist > lHand",
+        "lShldrTwist > lForearmBend > lForearmTwist",
+        "lForearmTwist > lHand",
+        "lThighTwist > lShin",
+        "lThighTwist > lShin > lFoot",
+        "lShin > lFoot",
+    ]
+    assert len(found.hinges) == 6 and found.warnings == []
+    assert Chain("lShldrTwist", "lForearmTwist", "lHand", ("lForearmBend",), ("lShldrBend",)) in found.hinges
+    assert {c.above for c in found.with_hinges() if "Twist" in c.parent} == {
+        ("lShldrBend",),
+        ("lForearmBend",),
+        ("lThighBend",),
+        ("rShldrBend",),
+        ("rForearmBend",),
+        ("rThighBend",),
+    }
+
+
+def test_a_twist_bone_named_by_hand_gets_the_bones_above_it_as_detection_gives_them() -> None:
+    bones = records(humanoid_bones(FAMILIES["daz_genesis8"]))
+    parents = {name: parent for name, parent, _head in bones}
+    found = detect_chains(bones)
+    for chain in found.with_hinges():
+        assert segment_above(parents.get, chain.parent) == chain.above
+        assert chain_problem(parents, parents.get, chain) is None
+    wrong = Chain("lShldrTwist", "lForearmBend", above=("lCollar",))
+    assert "above" in chain_problem(parents, parents.get, wrong)
+    assert segment_above(parents.get, "upperarm_twist_01_l") == ()
+
+
+@pytest.mark.parametrize("family", ["rigify_def", "makehuman"])
+def test_split_halves_whose_names_do_not_say_which_rolls_are_left_out_and_said_so(family: str) -> None:
+    found = detect_chains(records(humanoid_bones(FAMILIES[family])))
+    assert found.method == "names" and found.hinges == []
+    assert len(found.warnings) == 1 and found.warnings[0] in found.message
+    assert "do not say which one holds its roll" in found.warnings[0]
+    forearm = "DEF-forearm.L.001 > DEF-hand.L" if family == "rigify_def" else "lowerarm02.L > wrist.L"
+    assert forearm in found.warnings[0]
 
 
 def test_hinge_chains_from_the_hierarchy() -> None:

@@ -610,3 +610,20 @@ def test_an_errors_return_next_to_the_following_ones_onset_is_not_one_ramp(seed)
     assert metrics.error_degrees(result.parent, parent).max() < 0.2 * 25.0
     kept = Q.angle_between(child_global(result.parent, result.child), child_global(bad_p, bad_c))
     assert np.degrees(kept).max() < 1e-6
+
+
+def test_a_parent_read_with_the_bones_above_it_is_read_as_the_whole_segment():
+    """Daz's lShldrBend (swing) above lShldrTwist (roll) is CMU's one upper-arm bone: refining the
+    twist bone with the Bend bone above it gives the one bone's intervals and offsets, and only the
+    twist bone changes."""
+    parent, child = limb_motion(6.0, 120.0, seed=3)
+    parent, child = inject(parent, child, [(200, 230, 70.0), (400, 405, -40.0)])
+    whole = engine.refine_chain(parent, child, GEOMETRY, fps=120.0)
+    swing, roll = Q.swing_twist(parent, AXIS)
+    split_geometry = engine.ChainGeometry(
+        AXIS, GEOMETRY.child_rest, GEOMETRY.grandchild_dir, above_rest=(Q.identity(),)
+    )
+    split = engine.refine_chain(roll, child, split_geometry, fps=120.0, above=[swing])
+    assert [(iv.first, iv.last) for iv in split.intervals] == [(iv.first, iv.last) for iv in whole.intervals]
+    assert np.allclose(split.offset, whole.offset, atol=1e-9)
+    assert np.degrees(Q.angle_between(Q.multiply(swing, split.parent), whole.parent)).max() < 1e-9

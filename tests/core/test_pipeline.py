@@ -325,3 +325,15 @@ def test_a_worker_ends_as_soon_as_its_last_file_is_written(tmp_path):
     waits = [_exit_after_last_line(tmp_path, n, item, options) for n in range(3)]
     assert Path(item.output).is_file()
     assert statistics.median(waits) < 0.008, waits
+
+
+def test_a_chain_read_with_the_bones_above_its_parent_keeps_them_in_reports_and_chain_files(tmp_path):
+    chain = Chain("lShldrTwist", "lForearmTwist", "lHand", ("lForearmBend",), ("lShldrBend",))
+    assert report.chain_to_json(chain)["above"] == ["lShldrBend"]
+    assert report.chain_from_json(report.chain_to_json(chain)) == chain
+    path = tmp_path / "chains.json"
+    path.write_text(json.dumps([report.chain_to_json(chain)]))
+    assert arguments.load_chains(str(path)) == [chain]
+    path.write_text(json.dumps([{"parent": "lShldrTwist", "child": "lForearmBend", "above": "lShldrBend"}]))
+    with pytest.raises(arguments.UsageError, match='"above" must be a list'):
+        arguments.load_chains(str(path))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.core.helpers import daz_hinge_errors
 from twist_refiner.core import bvh as B
 from twist_refiner.core import bvh_import, engine, experiment, refine_bvh, rest, sample, synthetic
 from twist_refiner.core import quaternion as Q
@@ -215,3 +216,86 @@ def test_a_child_with_several_children_reads_its_z_axis_whatever_grandchild_is_n
     assert b_gc(np.array([3.0, 0.0, 0.0]), False) == pytest.approx([1, 0, 0])
     assert b_gc(np.zeros(3), False) == pytest.approx([0, 1, 0])  # no length: the child's own axis
     assert b_gc(None, False) == pytest.approx([0, 1, 0])
+
+
+def test_a_daz_like_rig_moves_as_the_clip_it_was_made_from(cmu_clip):
+    cmu, daz, _twisted, _errors = daz_hinge_errors(cmu_clip("02_01"))
+    for before, after in [("LeftHand", "lHand"), ("RightForeArm", "rForearmTwist"), ("LeftFoot", "lFoot")]:
+        turn = Q.angle_between(experiment.global_rotation(cmu, {}, before), experiment.global_rotation(daz, {}, after))
+        assert np.degrees(turn).max() < 1e-5, after  # the file's six decimals
+    axis = daz.joints[daz.index("lForearmBend")].offset
+    _, swing = Q.twist_swing_angles(daz.local_rotations(daz.index("lShldrTwist")), axis)
+    twist, _ = Q.twist_swing_angles(daz.local_rotations(daz.index("lShldrBend")), axis)
+    assert np.degrees(swing).max() < 1e-5 and np.degrees(np.abs(twist)).max() < 1e-5
+    assert np.degrees(np.abs(Q.twist_angle(cmu.local_rotations(cmu.index("LeftArm")), axis))).max() > 20.0
+
+
+def test_roll_errors_on_in_line_twist_bones_are_found_across_the_hinge_and_removed(cmu_clip):
+    """Detection starts the upper limb's chains at its twist bone and the clip takes them across the
+    elbow to the forearm's twist bone (which the error makes twist) and across the knee to the foot."""
+    _cmu, daz, twisted, errors = daz_hinge_errors(cmu_clip("02_01"))
+    result = refine_bvh.refine_bvh(twisted, name="daz")
+    assert result.warnings == []
+    for error in errors:
+        rows = [
+            iv
+            for chain, ivs in result.intervals.items()
+            if chain.parent == error.chain.parent and chain.child == error.chain.child
+            for iv in ivs
+            if iv.frame_start - 1 <= error.first and error.last <= iv.frame_end - 1
+        ]
+        assert len(rows) == 1 and rows[0].corrected and rows[0].form == "hinge", error
+        assert abs(rows[0].peak - error.offset) < 1.0, error
+    refined = B.parse(result.text)
+    for bone in ("lShldrTwist", "rShldrTwist", "lThighTwist"):
+        i = daz.index(bone)
+        assert np.degrees(Q.angle_between(refined.local_rotations(i), daz.local_rotations(i))).max() < 0.5, bone
+    for bone in ("lHand", "rHand", "lFoot", "lToe"):
+        after, before = (experiment.global_rotation(clip, {}, bone) for clip in (refined, twisted))
+        assert np.degrees(Q.angle_between(after, before)).max() < 1e-4, bone
+    assert not {"lForearmBend", "rForearmBend", "lShin", "lShldrBend", "lThighBend"} & set(result.bones_changed)
+
+
+DAZ_OF_CMU = {"Shoulder": "Collar", "Arm": "ShldrTwist", "ForeArm": "ForearmTwist", "UpLeg": "ThighTwist"}
+
+
+def _daz_label(chain: Chain) -> str:
+    """The Daz-like split's name of a CMU chain: each parent its segment's twist bone, the forearm
+    carried across the elbow as its two bones, a child the first bone of its segment."""
+    names = []
+    for k, bone in enumerate(chain.bones):
+        side, role = bone[0].lower(), bone.removeprefix("Left").removeprefix("Right")
+        daz = DAZ_OF_CMU.get(role, sample.DAZ_NAMES.get(bone, role)) if k == 0 else sample.DAZ_NAMES.get(bone)
+        if k and bone in sample.DAZ_SPLITS:
+            bend, twist = sample.DAZ_SPLITS[bone]
+            names += [bend, twist] if k < len(chain.bones) - 1 else [bend]
+            continue
+        names.append(side + daz if k == 0 and role in DAZ_OF_CMU else daz)
+    return " > ".join(names)
+
+
+@pytest.mark.parametrize("clip", ["05_13", "01_01", "09_12"])
+def test_a_daz_like_split_of_a_clip_refines_as_the_clip_itself(cmu_clip, clip):
+    """Each parent is read with the bones above it in its segment (lShldrBend ⊗ lShldrTwist, as CMU's
+    LeftArm), so the split rig gives the clip's own chains, intervals and offsets; the real elbow flip
+    of 05_13 is found and removed across the elbow with the hand's global orientation kept."""
+    cmu = B.read(cmu_clip(clip))
+    daz = B.parse(B.dumps(sample.split_twist_joints(cmu)))
+    before, after = refine_bvh.refine_bvh(cmu), refine_bvh.refine_bvh(daz)
+    assert sorted(_daz_label(c) for c in before.chains) == sorted(c.label for c in after.chains)
+
+    def rows(result, label):
+        return sorted(
+            (label(c), iv.frame_start, iv.frame_end, iv.status, round(iv.peak, 1))
+            for c, ivs in result.intervals.items()
+            for iv in ivs
+        )
+
+    found = rows(after, lambda c: c.label)
+    assert found and rows(before, _daz_label) == found
+    if clip == "05_13":
+        flip = [r for r in found if r[0].startswith("rShldrTwist > ") and r[1] <= 434 and r[2] >= 444]
+        assert len(flip) == 1 and flip[0][3] == "corrected" and abs(flip[0][4]) > 150.0
+        refined = B.parse(after.text)
+        hand = [experiment.global_rotation(c, {}, "rHand") for c in (refined, daz)]
+        assert np.degrees(Q.angle_between(*hand)).max() < 1e-3

@@ -198,7 +198,15 @@ def chain_geometry(rig: ImportedRig, chain: Chain) -> ChainGeometry:
     branches = int(np.count_nonzero(rig.parents == c)) > 1
     try:
         return rest_geometry.chain_geometry(
-            chain, rig.matrices[p], rig.heads[p], rig.matrices[c], rig.heads[c], g, middle, child_branches=branches
+            chain,
+            rig.matrices[p],
+            rig.heads[p],
+            rig.matrices[c],
+            rig.heads[c],
+            g,
+            middle,
+            child_branches=branches,
+            above=tuple(rig.matrices[rig.index(a)] for a in chain.above),
         )
     except ValueError as exc:
         raise ValueError(str(exc).removeprefix(f"Chain {chain.parent} > {chain.child}: ")) from None
@@ -215,4 +223,5 @@ def joint_geometry(clip: B.BVH, chain: Chain) -> ChainGeometry:
         axis=Q.rotate(parent, geometry.axis),
         grandchild_dir=Q.rotate(child, geometry.grandchild_dir),
         middle_rest=tuple(Q.identity() for _ in chain.middle),
+        above_rest=tuple(Q.identity() for _ in chain.above),
     )

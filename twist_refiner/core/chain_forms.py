@@ -49,17 +49,24 @@ def choose_forms(
     """
     kept_hinges: list[Chain] = []
     notes = []
-    for hinge in (c for c in candidates if c.middle):
+    # Where a split forearm or shin gives a parent two hinge chains (to the hand, and to the forearm's
+    # twist bone), the longer is tried first: a twist bone that never twists cannot hold the counter-twist.
+    hinges = sorted((c for c in candidates if c.middle), key=lambda c: -len(c.middle))
+    for hinge in hinges:
         if hinge not in geometries or any(b not in rotations for b in hinge.bones):
+            continue
+        if any(k.parent == hinge.parent for k in kept_hinges):
             continue
         problem = engine.hinge_problem(hinge, geometries[hinge], rotations, anywhere=True)
         if problem:
-            direct = [c.label for c in candidates if stands_for(hinge, c)] or [hinge.parent]
-            notes.append(f"{', '.join(direct)}: direct, {problem}")
+            shorter = [c.label for c in hinges if c.parent == hinge.parent and len(c.middle) < len(hinge.middle)]
+            direct = shorter or [c.label for c in candidates if stands_for(hinge, c)] or [hinge.parent]
+            form = "across fewer bones" if shorter else "direct"
+            notes.append(f"{', '.join(direct)}: {form}, {problem}")
             continue
         kept_hinges.append(hinge)
-        hinges = ", ".join(f'"{m}"' for m in hinge.middle)
-        notes.append(f"{hinge.label}: across the hinge, {hinges} does not twist about the chain axis")
+        names = ", ".join(f'"{m}"' for m in hinge.middle)
+        notes.append(f"{hinge.label}: across the hinge, {names} does not twist about the chain axis")
     chains = [
         c
         for c in candidates

@@ -6,7 +6,11 @@ matched as normalized tokens rather than a list of literal bone names: a namespa
 (`mixamorig12:`) and known prefixes (`DEF-`, `CC_Base_`, `Bip01 `) are stripped, the side
 token is taken out (`Left`, `.L`, `_r`, `L_`, Daz `lShldr`), and what remains is mapped to
 a role (shoulder, upper_arm, forearm, hand, finger, thigh, shin, foot, toe). Where the
-names say nothing, mirrored limbs are found in the hierarchy instead.
+names say nothing, mirrored limbs are found in the hierarchy instead. A limb segment split
+into in-line bones (Daz's lShldrBend > lShldrTwist) starts its chains at the bone named as its
+twist bone, read with the bones above it (`Chain.above`); where the names do not say which
+in-line bone rolls (Rigify's DEF- halves, MakeHuman's upperarm01/02), those chains are left out
+and a warning says so.
 """
 
 from __future__ import annotations
@@ -14,9 +18,12 @@ from __future__ import annotations
 import re
 from collections.abc import Callable, Container, Sequence
 from dataclasses import dataclass, field
+from itertools import pairwise
 from typing import NamedTuple
 
 import numpy as np
+
+from .text import plural
 
 FORMS = ("direct", "hinge")
 """`direct`: the child hangs from the parent. `hinge`: the child is the nearest bone below
@@ -31,13 +38,17 @@ class Chain:
     own bone axis", and a child with several children uses its Z axis whatever is named
     (`rest.grandchild_direction`). middle: the bones between parent and child, root-first, for a chain
     across a hinge (upper arm > forearm > hand): they do not twist about the chain axis,
-    are carried along and are never changed; the child takes the counter-twist.
+    are carried along and are never changed; the child takes the counter-twist. above: the bones
+    of the parent's own limb segment above it, root-first, where the segment is split into in-line
+    bones (Daz's lShldrBend above lShldrTwist): the parent's rotation is read together with theirs,
+    as the whole segment's, and only the parent is changed.
     """
 
     parent: str
     child: str
     grandchild: str | None = None
     middle: tuple[str, ...] = ()
+    above: tuple[str, ...] = ()
 
     @property
     def form(self) -> str:
@@ -48,6 +59,11 @@ class Chain:
     def bones(self) -> tuple[str, ...]:
         """Parent, middle bones and child, root-first."""
         return (self.parent, *self.middle, self.child)
+
+    @property
+    def reads(self) -> tuple[str, ...]:
+        """Every bone whose rotation the chain reads: the above bones, then `bones`."""
+        return (*self.above, *self.bones)
 
     @property
     def label(self) -> str:
@@ -70,6 +86,25 @@ def bones_between(parent_of: ParentOf, parent: str, child: str) -> tuple[str, ..
     return tuple(reversed(names)) if bone is not None else None
 
 
+def segment_above(parent_of: ParentOf, bone: str) -> tuple[str, ...]:
+    """The bones above a named twist bone in its split limb segment, root-first, from the segment's
+    named bone down (lShldrBend above lShldrTwist); () for any other bone. Detection gives its
+    chains this `Chain.above`, and a chain stored by its bone names gets it back here."""
+    if not parse_name(bone).helper:
+        return ()
+    names = []
+    up = parent_of(bone)
+    while up is not None:
+        parsed = parse_name(up)
+        names.append(up)
+        if parsed.role is not None:
+            return tuple(reversed(names))
+        if not parsed.helper:
+            return ()
+        up = parent_of(up)
+    return ()
+
+
 def chain_problem(names: Container[str], parent_of: ParentOf, chain: Chain, rig: str = "the armature") -> str | None:
     """Why `chain` cannot be refined on a rig with these bones and links, or None when it can;
     every entry point checks a chain here, so a chain is judged alike in Blender and without it.
@@ -86,6 +121,12 @@ def chain_problem(names: Container[str], parent_of: ParentOf, chain: Chain, rig:
         return f'"{chain.child}" is not below "{chain.parent}" in the hierarchy'
     if chain.middle and inside != chain.middle:
         return "its middle bones are not the bones between parent and child"
+    if chain.above and (
+        any(n not in names for n in chain.above)
+        or parent_of(chain.parent) != chain.above[-1]
+        or bones_between(parent_of, chain.above[0], chain.parent) != chain.above[1:]
+    ):
+        return f'its bones above "{chain.parent}" are not the bones just above it in the hierarchy'
     return None
 
 
@@ -177,7 +218,7 @@ _ROLE_WORDS = {
     "shoulder": {"shoulder", "clavicle", "clav", "collar"},
     "upper_arm": {"arm", "upperarm", "uparm", "shldr", "shldrbend", "humerus"},
     "forearm": {"forearm", "lowerarm", "loarm", "forearmbend"},
-    "hand": {"hand"},
+    "hand": {"hand", "wrist"},
     "thigh": {"upleg", "upperleg", "thigh", "thighbend", "femur"},
     "shin": {"leg", "lowerleg", "loleg", "shin", "calf"},
     "foot": {"foot"},
@@ -297,13 +338,14 @@ class _Skeleton:
             i = self.parent[i]
         return tuple(names[::-1])
 
-    def chain(self, parent: int, child: int, grand: int | None, hinge: bool = False) -> Chain:
+    def chain(self, parent: int, child: int, grand: int | None, hinge: bool = False, above: list[int] = ()) -> Chain:
         """The Chain of these bone indices; a hinge chain carries the bones between parent and child."""
         return Chain(
             self.names[parent],
             self.names[child],
             self.names[grand] if grand is not None else None,
             self.between(parent, child) if hinge else (),
+            tuple(self.names[a] for a in above),
         )
 
     def distinct(self, a: int, b: int) -> bool:
@@ -317,10 +359,39 @@ class _LimbChain(NamedTuple):
     chain: Chain
     side: str
     role: str
+    left_out: bool = False
+    """The parent is one of a split segment's in-line bones and the names do not say it holds the roll."""
 
 
 _HINGES = (("upper_arm", "forearm", "hand"), ("thigh", "shin", "foot"))
 """Parent, hinge and child roles of the chains across the elbow and the knee."""
+
+
+def _segments(skel: _Skeleton, picked: dict[str, int], limb_roles: tuple[str, ...]) -> dict[str, list[int]]:
+    """Each picked role's bones, root-first: the picked bone and, where a limb segment is split into
+    in-line bones (Daz's lShldrBend > lShldrTwist, Rigify's DEF-upper_arm.L > DEF-upper_arm.L.001),
+    the bones down to the next role's bone, when each is a half of the same role or named a twist bone."""
+    roles = [r for r in limb_roles if r in picked]
+    out = {role: [picked[role]] for role in roles}
+    for role, below in pairwise(roles):
+        if not skel.is_descendant(picked[below], picked[role]):
+            continue
+        inside = skel.between(picked[role], picked[below])
+        parsed = [parse_name(name) for name in inside]
+        if inside and all(p.helper or p.role == role for p in parsed):
+            out[role] += [skel.index[name] for name in inside]
+    return out
+
+
+def _roll_bone(skel: _Skeleton, segment: list[int]) -> int | None:
+    """The bone that holds a limb segment's roll, so the chains below the segment start there: the
+    segment's bone when it is one bone, its named twist bone when it is split (Daz's lShldrTwist);
+    None when the names do not say which of the in-line bones rolls (Rigify's DEF-upper_arm.L and
+    .001, MakeHuman's upperarm01.L and 02.L, where both may carry part of it)."""
+    if len(segment) == 1:
+        return segment[0]
+    twist = [b for b in segment if parse_name(skel.names[b]).helper]
+    return twist[-1] if twist else None
 
 
 def _chains_from_roles(
@@ -346,38 +417,65 @@ def _chains_from_roles(
                 kids = skel.children[picked["hand"]]
                 if kids:
                     picked["finger"] = max(kids, key=lambda c: skel.subtree[c])
-            for k, role in enumerate(limb_roles[:-1]):
-                if role not in targets or role not in picked:
-                    continue
-                child_role = limb_roles[k + 1]
-                child = picked.get(child_role)
-                if child is None or not skel.is_descendant(child, picked[role]):
-                    continue
-                if not skel.distinct(picked[role], child):
-                    continue
-                grand = picked.get(limb_roles[k + 2]) if k + 2 < len(limb_roles) else None
-                if grand is not None and not skel.is_descendant(grand, child):
-                    grand = None
-                chains.append(_LimbChain(skel.chain(picked[role], child, grand), side, role))
-            chains += _hinge_chains(skel, picked, limb_roles, side)
+            segments = _segments(skel, picked, limb_roles)
+            chains += _direct_chains(skel, picked, segments, limb_roles, targets, side)
+            chains += _hinge_chains(skel, picked, segments, limb_roles, side)
     return chains
 
 
-def _hinge_chains(skel: _Skeleton, picked: dict[str, int], limb_roles: tuple[str, ...], side: str) -> list[_LimbChain]:
-    """The chain across the limb's hinge, where the rig has parent, hinge and child in line."""
+def _direct_chains(
+    skel: _Skeleton,
+    picked: dict[str, int],
+    segments: dict[str, list[int]],
+    limb_roles: tuple[str, ...],
+    targets: tuple[str, ...],
+    side: str,
+) -> list[_LimbChain]:
+    """Each target role's chain to the next role's bone, from the bone that holds the segment's roll."""
+    out = []
+    for k, role in enumerate(limb_roles[:-1]):
+        if role not in targets or role not in picked:
+            continue
+        child = picked.get(limb_roles[k + 1])
+        if child is None or not skel.is_descendant(child, picked[role]):
+            continue
+        roll = _roll_bone(skel, segments[role])
+        parent = segments[role][-1] if roll is None else roll
+        if not skel.distinct(parent, child):
+            continue
+        grand = picked.get(limb_roles[k + 2]) if k + 2 < len(limb_roles) else None
+        if grand is not None and not skel.is_descendant(grand, child):
+            grand = None
+        above = segments[role][: segments[role].index(parent)]
+        out.append(_LimbChain(skel.chain(parent, child, grand, above=above), side, role, roll is None))
+    return out
+
+
+def _hinge_chains(
+    skel: _Skeleton, picked: dict[str, int], segments: dict[str, list[int]], limb_roles: tuple[str, ...], side: str
+) -> list[_LimbChain]:
+    """The chains across the limb's hinge, where the rig has parent, hinge and child in line: to the
+    bone below the hinge and, where the hinge's segment has a named twist bone (Daz's lForearmTwist),
+    to that bone too; the clip decides which one runs (`chain_forms.choose_forms`)."""
     out = []
     for upper, hinge, lower in _HINGES:
         if not {upper, hinge, lower} <= picked.keys() or upper not in limb_roles:
             continue
         if not (skel.is_descendant(picked[hinge], picked[upper]) and skel.is_descendant(picked[lower], picked[hinge])):
             continue
-        if not skel.distinct(picked[upper], picked[hinge]):
+        parent = _roll_bone(skel, segments[upper])
+        if parent is None or not skel.distinct(parent, picked[hinge]):
             continue
         after = limb_roles.index(lower) + 1
         grand = picked.get(limb_roles[after]) if after < len(limb_roles) else None
         if grand is not None and not skel.is_descendant(grand, picked[lower]):
             grand = None
-        out.append(_LimbChain(skel.chain(picked[upper], picked[lower], grand, hinge=True), side, f"{upper} hinge"))
+        above = segments[upper][: segments[upper].index(parent)]
+        out.append(_LimbChain(skel.chain(parent, picked[lower], grand, True, above), side, f"{upper} hinge"))
+        twist = _roll_bone(skel, segments[hinge])
+        if twist is not None and twist != picked[hinge]:
+            chain = skel.chain(parent, twist, picked[lower], True, above)
+            out.append(_LimbChain(chain, side, f"{upper} hinge to {hinge} twist"))
     return out
 
 
@@ -540,14 +638,26 @@ def _mirror_warnings(found: list[_LimbChain]) -> list[str]:
     ]
 
 
+def _left_out_warning(found: list[_LimbChain]) -> list[str]:
+    """One sentence naming the chains left out because a split segment's names do not say which bone rolls."""
+    labels = [f.chain.label for f in found if f.left_out]
+    if not labels:
+        return []
+    return [
+        f"Left out {plural(len(labels), 'chain')} ({', '.join(labels)}): each parent is one of the in-line bones a "
+        "limb segment is split into, and their names do not say which one holds its roll, so a correction could go "
+        "to the wrong bone; add the chain by hand where you know."
+    ]
+
+
 def _detection(found: list[_LimbChain], method: str, message: str) -> ChainDetection:
-    chains = [f.chain for f in found if not f.chain.middle]
-    warnings = _mirror_warnings(found)
+    chains = [f.chain for f in found if not f.chain.middle and not f.left_out]
+    warnings = _mirror_warnings(found) + _left_out_warning(found)
     return ChainDetection(
         chains,
         method,
         " ".join([message.format(n=len(chains)), *warnings]),
-        [f.chain for f in found if f.chain.middle],
+        [f.chain for f in found if f.chain.middle and not f.left_out],
         warnings,
     )
 

@@ -44,12 +44,15 @@ class ChainGeometry:
         `paper` estimator only).
     middle_rest: rest orientation (quaternion, in the parent's rest frame) of each middle
         bone of a chain across a hinge, root-first; empty for a parent-child chain.
+    above_rest: rest orientation (quaternion, in the parent's rest frame) of each bone above the
+        parent in its split limb segment (`Chain.above`), root-first.
     """
 
     axis: np.ndarray
     child_rest: np.ndarray = field(default_factory=lambda: Q.identity())
     grandchild_dir: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
     middle_rest: tuple[np.ndarray, ...] = ()
+    above_rest: tuple[np.ndarray, ...] = ()
 
     @property
     def axis_in_child(self) -> np.ndarray:
@@ -75,6 +78,25 @@ def carried(geometry: ChainGeometry, middle: Sequence[np.ndarray]) -> np.ndarray
         term = _conjugated(q, rest)
         total = term if total is None else Q.multiply(total, term)
     return _conjugated(total, Q.conjugate(geometry.child_rest))
+
+
+def lifted(geometry: ChainGeometry, above: Sequence[np.ndarray]) -> np.ndarray | None:
+    """The above bones' rotation X (T, 4) in the parent's frame; None without above bones.
+
+    With T_k the k-th above bone's rest in the parent's frame, X = (T_1 ⊗ q_1 ⊗ T_1*) ⊗ ... and
+    X ⊗ q_P is the parent's rotation as if the whole segment hung from its own parent: Daz's
+    lShldrBend ⊗ lShldrTwist reads as CMU's LeftArm does. A correction q_P ⊗ rot(a, δ) turns
+    X ⊗ q_P alike, so only the parent is changed.
+    """
+    if not above:
+        return None
+    if len(above) != len(geometry.above_rest):
+        raise ValueError(f"the chain has {len(geometry.above_rest)} bone(s) above its parent, got {len(above)}")
+    total = None
+    for rest, q in zip(geometry.above_rest, above, strict=True):
+        term = _conjugated(q, rest)
+        total = term if total is None else Q.multiply(total, term)
+    return total
 
 
 def _conjugated(q: np.ndarray, rest: np.ndarray) -> np.ndarray:
@@ -1050,6 +1072,7 @@ def _normalized(geometry: ChainGeometry) -> ChainGeometry:
         Q.normalize(np.asarray(geometry.child_rest, float)),
         Q.normalize_vector(np.asarray(geometry.grandchild_dir, float)),
         tuple(Q.normalize(np.asarray(r, float)) for r in geometry.middle_rest),
+        tuple(Q.normalize(np.asarray(r, float)) for r in geometry.above_rest),
     )
 
 
@@ -1058,22 +1081,26 @@ class ChainTrack:
     """One chain's validated input: parent and child rotations, and the carried middle.
 
     composite is the child's composite local rotation across the middle bones
-    (carry ⊗ child, see `carried`), or the child itself when there are none.
+    (carry ⊗ child, see `carried`), or the child itself when there are none; reading is the
+    parent's as the estimators read it, with the bones above it (lift ⊗ parent, see `lifted`).
     """
 
     parent: np.ndarray
     child: np.ndarray
     geometry: ChainGeometry
     carry: np.ndarray | None = None
+    lift: np.ndarray | None = None
     composite: np.ndarray = field(init=False)
+    reading: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         self.composite = self.child if self.carry is None else Q.multiply(self.carry, self.child)
+        self.reading = self.parent if self.lift is None else Q.multiply(self.lift, self.parent)
 
 
 def _paper_intervals(track: ChainTrack, tau: float) -> tuple[np.ndarray, list[Interval]]:
     """Eq. 13 offsets and their runs as intervals, confidence from the evidence ratio."""
-    d_parent, d_child = paper_changes(track.parent, track.composite, track.geometry)
+    d_parent, d_child = paper_changes(track.reading, track.composite, track.geometry)
     offset, flagged, ratio = _paper_offset(d_parent, d_child, tau)
     intervals = []
     for first, last in _runs(np.abs(offset) > 0.0):
@@ -1105,7 +1132,7 @@ def _refine(track: ChainTrack, limits: Limits, keep=None, jumps: ChainJumps | No
         offset, intervals = _paper_intervals(track, limits.tau)
     else:
         if jumps is None:
-            jumps = _find_jumps(Signals(*kinematic_changes(track.parent, track.composite, track.geometry)), limits)[0]
+            jumps = _find_jumps(Signals(*kinematic_changes(track.reading, track.composite, track.geometry)), limits)[0]
         offset, intervals = _kinematic_offset(jumps, samples, limits.max_len, limits.min_confidence)
     if keep is not None:
         offset, intervals = _kept(offset, intervals, keep)
@@ -1122,18 +1149,26 @@ def refine_chain(
     settings: RefineSettings = RefineSettings(),
     keep: list[tuple[int, int]] | None = None,
     middle: Sequence[np.ndarray] = (),
+    above: Sequence[np.ndarray] = (),
 ) -> ChainResult:
     """Detect twist errors on one chain and remove them from the parent.
 
     parent, child: (T, 4) local rotations; middle: those of the bones between them, for a
-    chain across a hinge. fps converts the threshold (°/s) and the longest interval (s)
-    to samples. keep: if given, only offsets inside these (first, last) sample ranges are
-    removed; other intervals are reported uncorrected.
+    chain across a hinge; above: those of the bones above the parent in its split segment. fps
+    converts the threshold (°/s) and the longest interval (s) to samples. keep: if given, only
+    offsets inside these (first, last) sample ranges are removed; other intervals are reported
+    uncorrected.
     """
     names = tuple(f"middle{k}" for k in range(len(middle)))
-    chain = Chain("parent", "child", middle=names)
+    uppers = tuple(f"above{k}" for k in range(len(above)))
+    chain = Chain("parent", "child", middle=names, above=uppers)
     _, results = refine_chains(
-        {"parent": parent, "child": child, **dict(zip(names, middle, strict=True))},
+        {
+            "parent": parent,
+            "child": child,
+            **dict(zip(names, middle, strict=True)),
+            **dict(zip(uppers, above, strict=True)),
+        },
         [chain],
         {chain: geometry},
         fps=fps,
@@ -1175,7 +1210,7 @@ def hinge_problem(
 def _validated(rotations, chains, geometries) -> tuple[dict[str, np.ndarray], dict[Chain, ChainGeometry]]:
     """The rotations with every chain bone checked and unit, and the normalized geometries."""
     current = dict(rotations)
-    bones = {b for chain in chains for b in chain.bones}
+    bones = {b for chain in chains for b in chain.reads}
     for bone in bones:
         current[bone] = _validate_rotations(bone, current[bone])
     if len({current[b].shape for b in bones}) > 1:
@@ -1187,12 +1222,21 @@ def _validated(rotations, chains, geometries) -> tuple[dict[str, np.ndarray], di
                 f"chain {chain.parent} > {chain.child} has {len(chain.middle)} middle bone(s) but its geometry "
                 f"{len(geoms[chain].middle_rest)}"
             )
+        if len(chain.above) != len(geoms[chain].above_rest):
+            raise ValueError(
+                f"chain {chain.parent} > {chain.child} has {len(chain.above)} bone(s) above its parent but its "
+                f"geometry {len(geoms[chain].above_rest)}"
+            )
     return current, geoms
 
 
 def _track(current: dict[str, np.ndarray], chain: Chain, geometry: ChainGeometry) -> ChainTrack:
     return ChainTrack(
-        current[chain.parent], current[chain.child], geometry, carried(geometry, [current[m] for m in chain.middle])
+        current[chain.parent],
+        current[chain.child],
+        geometry,
+        carried(geometry, [current[m] for m in chain.middle]),
+        lifted(geometry, [current[a] for a in chain.above]),
     )
 
 
@@ -1209,7 +1253,7 @@ def _block_jumps(tracks: list[ChainTrack], limits: Limits) -> tuple[list[Signals
         )
         # Stored (C, 4, T) and viewed as (C, T, 4): each component is contiguous along
         # the frames, as kinematic_changes wants it, with no second copy.
-        parents = np.moveaxis(np.array([t.parent.T for t in block]), 1, -1)
+        parents = np.moveaxis(np.array([t.reading.T for t in block]), 1, -1)
         children = np.moveaxis(np.array([t.composite.T for t in block]), 1, -1)
         block_signals = Signals(*kinematic_changes(parents, children, stacked))
         signals += [Signals(*s) for s in zip(*block_signals, strict=True)]
@@ -1223,7 +1267,7 @@ def _patched_jumps(signals: Signals, track: ChainTrack, frames: np.ndarray, limi
     Only the steps next to the changed frames are computed again."""
     steps = np.flatnonzero(frames[:-1] | frames[1:])
     pairs = np.stack((steps, steps + 1), axis=1)
-    patch = kinematic_changes(track.parent[pairs], track.composite[pairs], track.geometry)
+    patch = kinematic_changes(track.reading[pairs], track.composite[pairs], track.geometry)
     for signal, values in zip(signals, patch, strict=True):
         signal[steps] = values[:, 0]
     return _find_jumps(signals, limits)[0]
@@ -1262,7 +1306,7 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
             )
             continue
         k = index[chain]
-        hit = [moved[b] for b in chain.bones if b in moved]
+        hit = [moved[b] for b in chain.reads if b in moved]
         # An earlier chain's correction changed this one's bones: its input is read again.
         track = _track(current, chain, geoms[chain]) if hit else tracks[k]
         jumps = None

@@ -105,7 +105,7 @@ def bvh_skeleton(clip: bvh_io.BVH, name: str = "") -> Skeleton:
     found = detect_chains(rig.bone_records())
     every = found.with_hinges()
     geometries = {chain: bvh_import.chain_geometry(rig, chain) for chain in every}
-    bones = sorted({b for c in every for b in c.bones})
+    bones = sorted({b for c in every for b in c.reads})
     indices = [rig.index(b) for b in bones]
     rotations = dict(zip(bones, bvh_import.pose_rotations(clip, rig, indices), strict=True))
     rest = dict(zip(bones, rig.rest[indices], strict=True))

@@ -239,7 +239,7 @@ def refine_bvh(
         raise RefineError(
             f"The chain bones have {clip.frame_count} keyed frame(s) in the action; refining needs at least 3"
         )
-    bones = list(dict.fromkeys(n for c in used for n in c.bones))
+    bones = list(dict.fromkeys(n for c in used for n in c.reads))
     rotations = dict(zip(bones, pose_rotations(clip, rig, [rig.index(n) for n in bones]), strict=True))
     if automatic:
         used = choose_forms(used, geometries, rotations).chains

@@ -56,12 +56,14 @@ def chain_geometry(
     middle: tuple[tuple[np.ndarray, np.ndarray], ...] = (),
     *,
     child_branches: bool = False,
+    above: tuple[np.ndarray, ...] = (),
 ) -> ChainGeometry:
     """The geometry of `chain` from (3, 3) rest rotations and heads in one common space.
 
     middle: (rest rotation, head) of each middle bone of a chain across a hinge, root-first;
     the twist axis then runs to the first middle bone's head. child_branches: the child has
-    more than one child bone (see `grandchild_direction`).
+    more than one child bone (see `grandchild_direction`). above: the rest rotation of each bone
+    above the parent in its split segment (`Chain.above`), root-first.
 
     Raises ValueError when the child's head is at the parent's (no twist axis). Inverse
     rotations are transposes: np.linalg.inv goes through LAPACK, about a millisecond per
@@ -82,4 +84,5 @@ def chain_geometry(
         child_rest=Q.from_matrix(p_rot.T @ c_rot),
         grandchild_dir=grandchild_direction(c_rot, c_head, grandchild_head, child_branches),
         middle_rest=tuple(Q.from_matrix(p_rot.T @ np.asarray(rot, dtype=float)) for rot, _head in middle),
+        above_rest=tuple(Q.from_matrix(p_rot.T @ np.asarray(rot, dtype=float)) for rot in above),
     )

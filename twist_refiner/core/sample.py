@@ -216,7 +216,7 @@ def with_twist_errors(
     if chains is None:
         chains = detect_chains(B.bone_records(clip)).chains
     geometries = {c: joint_geometry(clip, c) for c in chains}
-    names = sorted({n for c in chains for n in (c.parent, c.child)})
+    names = sorted({n for c in chains for n in c.bones})
     rotations = {n: clip.local_rotations(clip.index(n)) for n in names}
     corrupted, errors = inject_level_shifts(rotations, chains, geometries, rng, **injection)
     out = copy.deepcopy(clip)
@@ -226,3 +226,88 @@ def with_twist_errors(
         out.set_local_rotations(i, corrupted[name])
         columns += out.rotation_columns(i)
     return out, errors, columns
+
+
+DAZ_NAMES = {
+    "Hips": "hip",
+    "LowerBack": "abdomenLower",
+    "Spine": "abdomenUpper",
+    "Spine1": "chestUpper",
+    "Neck": "neckLower",
+    "Neck1": "neckUpper",
+    "Head": "head",
+    **{
+        f"{side}{cmu}": f"{s}{daz}"
+        for side, s in (("Left", "l"), ("Right", "r"))
+        for cmu, daz in (
+            ("Shoulder", "Collar"),
+            ("Hand", "Hand"),
+            ("FingerBase", "Carpal3"),
+            ("HandIndex1", "Index1"),
+            ("Leg", "Shin"),
+            ("Foot", "Foot"),
+            ("ToeBase", "Toe"),
+        )
+    },
+    **{f"{s.upper()}{cmu}": f"{s}{daz}" for s in "lr" for cmu, daz in (("HipJoint", "HipJoint"), ("Thumb", "Thumb1"))},
+}
+"""CMU joint names as Daz Genesis 8 names its bones (the joints `DAZ_SPLITS` splits aside)."""
+
+DAZ_SPLITS = {
+    f"{side}{cmu}": (f"{s}{daz}Bend", f"{s}{daz}Twist")
+    for side, s in (("Left", "l"), ("Right", "r"))
+    for cmu, daz in (("Arm", "Shldr"), ("ForeArm", "Forearm"), ("UpLeg", "Thigh"))
+}
+"""The CMU joints a Daz Genesis 8 rig splits into a Bend bone and an in-line Twist bone."""
+
+
+def split_twist_joints(clip: BVH, splits=DAZ_SPLITS, names=DAZ_NAMES, at: float = 0.5) -> BVH:
+    """`clip` on a rig whose limb segments are split into in-line bones, as Daz Genesis 8's are.
+
+    Each joint of `splits` (it must have one child) becomes a Bend joint that takes the swing of
+    its local rotation and, `at` of the way down the bone, a Twist joint that takes the roll
+    about the bone axis (`quaternion.swing_twist`); the roll does not move the bone's end, so
+    every joint moves exactly as before. The other joints are renamed by `names`.
+    """
+    rows: list[tuple[str, int, np.ndarray, list[str], np.ndarray | None]] = []
+    rotations: list[np.ndarray] = []
+    sources: list[int] = []  # the clip joint whose non-rotation channels each new joint keeps
+    hangs = {}  # clip joint -> index of the new joint its children hang from
+    shift = {}  # clip joint -> how far its children's offsets move up the bone
+    for i, joint in enumerate(clip.joints):
+        parent = hangs.get(joint.parent, -1)
+        offset = joint.offset - shift.get(joint.parent, 0.0)
+        local = clip.local_rotations(i)
+        if joint.name not in splits:
+            rows.append((names.get(joint.name, joint.name), parent, offset, joint.channels, joint.end_site))
+            rotations.append(local)
+            sources.append(i)
+            hangs[i] = len(rows) - 1
+            continue
+        (child,) = clip.children(i)
+        down = at * clip.joints[child].offset
+        swing, twist = Q.swing_twist(local, clip.joints[child].offset)
+        bend, roll = splits[joint.name]
+        rows.append((bend, parent, offset, joint.channels, None))
+        rows.append((roll, len(rows) - 1, down, joint.channels, None))
+        rotations += [swing, twist]
+        sources += [i, i]
+        hangs[i], shift[i] = len(rows) - 1, down
+    return _clip_of(clip, rows, rotations, sources)
+
+
+def _clip_of(clip: BVH, rows, rotations: list[np.ndarray], sources: list[int]) -> BVH:
+    """A BVH of these joints and local rotations, each other channel (the root's position) kept from `sources`."""
+    joints, columns, start = [], [], 0
+    for name, parent, offset, channels, end in rows:
+        joints.append(Joint(name, parent, np.asarray(offset, dtype=float), list(channels), start, end))
+        start += len(channels)
+    out = BVH(joints, clip.frame_time, np.zeros((clip.frame_count, start)))
+    for k, (joint, source) in enumerate(zip(joints, sources, strict=True)):
+        old = clip.joints[source]
+        for c, channel in enumerate(joint.channels):
+            if not channel.lower().endswith("rotation"):
+                columns.append(old.channel_start + c)
+                out.motion[:, joint.channel_start + c] = clip.motion[:, old.channel_start + c]
+        out.set_local_rotations(k, rotations[k])
+    return out

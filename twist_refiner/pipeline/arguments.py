@@ -108,8 +108,9 @@ def build_parser(prog: str = PROG, worker_noun: str = "Blender processes") -> ar
 
 
 def load_chains(path: str) -> list[Chain]:
-    """Chains from a JSON file: a list (or {"chains": list}) of {parent, child[, grandchild][, middle]};
-    `middle` lists the bones between parent and child for a chain across a hinge."""
+    """Chains from a JSON file: a list (or {"chains": list}) of {parent, child[, grandchild][, middle][, above]};
+    `middle` lists the bones between parent and child for a chain across a hinge, `above` the bones
+    above the parent in its split limb segment (Daz's lShldrBend above lShldrTwist), root-first."""
     try:
         with open(path, encoding="utf-8") as f:
             data = json.load(f)
@@ -135,6 +136,9 @@ def load_chains(path: str) -> list[Chain]:
             raise UsageError(
                 f'{path}: chain {i + 1}: "middle" must be a list of the bone names between parent and child'
             )
+        above = item.get("above") or []
+        if not isinstance(above, list) or not all(isinstance(m, str) for m in above):
+            raise UsageError(f'{path}: chain {i + 1}: "above" must be a list of the bone names above the parent')
         chain = report.chain_from_json(item)
         twin = next((k for k, c in enumerate(chains) if (c.parent, c.child) == (chain.parent, chain.child)), None)
         if twin is not None:

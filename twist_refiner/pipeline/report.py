@@ -23,15 +23,24 @@ STATUSES = ("ok", "error", "skipped")
 
 def chain_to_json(chain: Chain) -> dict:
     """A chain as the report and --chains files write it: its form ("direct" or "hinge") for the
-    reader, who cannot tell which one detection took; `middle` only for a chain across a hinge."""
+    reader, who cannot tell which one detection took; `middle` only for a chain across a hinge, `above`
+    only for a parent read with the bones above it in its split limb segment."""
     out = {"parent": chain.parent, "child": chain.child, "grandchild": chain.grandchild, "form": chain.form}
     if chain.middle:
         out["middle"] = list(chain.middle)
+    if chain.above:
+        out["above"] = list(chain.above)
     return out
 
 
 def chain_from_json(data: dict) -> Chain:
-    return Chain(data["parent"], data["child"], data.get("grandchild") or None, tuple(data.get("middle") or ()))
+    return Chain(
+        data["parent"],
+        data["child"],
+        data.get("grandchild") or None,
+        tuple(data.get("middle") or ()),
+        tuple(data.get("above") or ()),
+    )
 
 
 @dataclass(frozen=True)
