@@ -73,11 +73,7 @@ def carried(geometry: ChainGeometry, middle: Sequence[np.ndarray]) -> np.ndarray
         return None
     if len(middle) != len(geometry.middle_rest):
         raise ValueError(f"the chain has {len(geometry.middle_rest)} middle bone(s) in its geometry, got {len(middle)}")
-    total = None
-    for rest, q in zip(geometry.middle_rest, middle, strict=True):
-        term = _conjugated(q, rest)
-        total = term if total is None else Q.multiply(total, term)
-    return _conjugated(total, Q.conjugate(geometry.child_rest))
+    return _conjugated(_posed_in_parent(geometry.middle_rest, middle), Q.conjugate(geometry.child_rest))
 
 
 def lifted(geometry: ChainGeometry, above: Sequence[np.ndarray]) -> np.ndarray | None:
@@ -92,8 +88,13 @@ def lifted(geometry: ChainGeometry, above: Sequence[np.ndarray]) -> np.ndarray |
         return None
     if len(above) != len(geometry.above_rest):
         raise ValueError(f"the chain has {len(geometry.above_rest)} bone(s) above its parent, got {len(above)}")
+    return _posed_in_parent(geometry.above_rest, above)
+
+
+def _posed_in_parent(rests: Sequence[np.ndarray], rotations: Sequence[np.ndarray]) -> np.ndarray:
+    """(R_1 ⊗ q_1 ⊗ R_1*) ⊗ ... ⊗ (R_k ⊗ q_k ⊗ R_k*): a run of bones' rotations in the parent's frame."""
     total = None
-    for rest, q in zip(geometry.above_rest, above, strict=True):
+    for rest, q in zip(rests, rotations, strict=True):
         term = _conjugated(q, rest)
         total = term if total is None else Q.multiply(total, term)
     return total
