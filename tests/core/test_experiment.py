@@ -126,15 +126,20 @@ REAL_EVENTS = [("05_13", 434, 444), ("05_13", 476, 484), ("05_03", 53, 56), ("05
 REAL_EVENTS += [("05_11", 280, 283), ("05_16", 248, 251), ("05_17", 389, 392), ("05_20", 766, 769)]
 
 
-@pytest.mark.cmu
-@pytest.mark.parametrize(("name", "first", "last"), REAL_EVENTS)
-def test_real_roll_flips_across_the_elbow_are_flagged_and_cleanly_corrected(cmu_paths, name, first, last):
+def event_clip(cmu_paths, name: str):
+    """The CMU clip of a known event, or a skip where it is not there."""
     from twist_refiner.core import bvh
 
     path = cmu_paths[0].parent / f"{name}.bvh"
     if not path.exists():
         pytest.skip(f"{name}.bvh is not in {path.parent}")
-    clip = bvh.read(path)
+    return bvh.read(path)
+
+
+@pytest.mark.cmu
+@pytest.mark.parametrize(("name", "first", "last"), REAL_EVENTS)
+def test_real_roll_flips_across_the_elbow_are_flagged_and_cleanly_corrected(cmu_paths, name, first, last):
+    clip = event_clip(cmu_paths, name)
     check = experiment.check_event(experiment.bvh_skeleton(clip, name), clip, "RightArm", first, last)
     assert check.flagged
     if check.corrected:
@@ -144,12 +149,9 @@ def test_real_roll_flips_across_the_elbow_are_flagged_and_cleanly_corrected(cmu_
 @pytest.mark.cmu
 @pytest.mark.parametrize(("name", "first", "last"), REAL_EVENTS)
 def test_the_independent_scan_finds_the_known_roll_flips(cmu_paths, name, first, last):
-    from twist_refiner.core import bvh, flip_scan
+    from twist_refiner.core import flip_scan
 
-    path = cmu_paths[0].parent / f"{name}.bvh"
-    if not path.exists():
-        pytest.skip(f"{name}.bvh is not in {path.parent}")
-    clip = bvh.read(path)
+    clip = event_clip(cmu_paths, name)
     flips = flip_scan.scan(clip, experiment.bvh_skeleton(clip, name).hinges, name)
     hits = [f for f in flips if f.chain.parent == "RightArm" and f.first < last and f.last > first]
     assert len(hits) == 1, flips
