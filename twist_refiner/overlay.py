@@ -139,11 +139,10 @@ def _chain_keys(obj, channels, chain) -> _ChainKeys | None:
 def _twists(keys: _ChainKeys, geometry, parent: np.ndarray, child: np.ndarray) -> twist_plot.Series:
     """The plotted twists; across a hinge the child's is that of the middle bones and the child together,
     and a parent in a split segment's is that of the bones above it and the parent together."""
-    carry = engine.carried(geometry, keys.middle)
-    composite = child if carry is None else Q.multiply(carry, child)
-    lift = engine.lifted(geometry, keys.above)
-    reading = parent if lift is None else Q.multiply(lift, parent)
-    return twist_plot.twists(keys.frames, reading, composite, geometry)
+    track = engine.ChainTrack(
+        parent, child, geometry, engine.carried(geometry, keys.middle), engine.lifted(geometry, keys.above)
+    )
+    return twist_plot.twists(keys.frames, track.reading, track.composite, geometry)
 
 
 def _series(obj, channels, chain, geometry) -> twist_plot.Series | None:

@@ -123,7 +123,6 @@ def chain_problem(names: Container[str], parent_of: ParentOf, chain: Chain, rig:
         return "its middle bones are not the bones between parent and child"
     if chain.above and (
         any(n not in names for n in chain.above)
-        or parent_of(chain.parent) != chain.above[-1]
         or bones_between(parent_of, chain.above[0], chain.parent) != chain.above[1:]
     ):
         return f'its bones above "{chain.parent}" are not the bones just above it in the hierarchy'

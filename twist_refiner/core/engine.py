@@ -1231,7 +1231,8 @@ def _validated(rotations, chains, geometries) -> tuple[dict[str, np.ndarray], di
     return current, geoms
 
 
-def _track(current: dict[str, np.ndarray], chain: Chain, geometry: ChainGeometry) -> ChainTrack:
+def chain_track(current: Mapping[str, np.ndarray], chain: Chain, geometry: ChainGeometry) -> ChainTrack:
+    """The chain's rotations as both estimators read them, from (T, 4) rotations by bone name."""
     return ChainTrack(
         current[chain.parent],
         current[chain.child],
@@ -1292,7 +1293,7 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
     skipped = {chain: hinge_problem(chain, geoms[chain], current) for chain in chains}
     active = [chain for chain in chains if not skipped[chain]]
 
-    tracks = [_track(current, c, geoms[c]) for c in active]
+    tracks = [chain_track(current, c, geoms[c]) for c in active]
     signals = batch = None
     if limits.estimator == "kinematic" and active and samples >= 3:
         signals, batch = _block_jumps(tracks, limits)
@@ -1309,7 +1310,7 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
         k = index[chain]
         hit = [moved[b] for b in chain.reads if b in moved]
         # An earlier chain's correction changed this one's bones: its input is read again.
-        track = _track(current, chain, geoms[chain]) if hit else tracks[k]
+        track = chain_track(current, chain, geoms[chain]) if hit else tracks[k]
         jumps = None
         if batch is not None:
             jumps = _patched_jumps(signals[k], track, np.logical_or.reduce(hit), limits) if hit else batch[k]

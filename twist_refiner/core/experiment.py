@@ -301,10 +301,9 @@ class RealInterval:
 def _twists(skel: Skeleton, chain: Chain, rotations: dict[str, np.ndarray]):
     """(parent twist, child twist across the middle, middle bend), radians per sample."""
     geom = skel.geometries[chain]
-    carry = engine.carried(geom, [rotations[m] for m in chain.middle])
-    child = rotations[chain.child] if carry is None else Q.multiply(carry, rotations[chain.child])
-    bend = np.zeros(skel.samples) if carry is None else Q.rotation_angle(carry)
-    return Q.twist_angle(rotations[chain.parent], geom.axis), Q.twist_angle(child, geom.axis_in_child), bend
+    track = engine.chain_track(rotations, chain, geom)
+    bend = np.zeros(skel.samples) if track.carry is None else Q.rotation_angle(track.carry)
+    return Q.twist_angle(track.reading, geom.axis), Q.twist_angle(track.composite, geom.axis_in_child), bend
 
 
 def real_intervals(skel: Skeleton, settings: engine.RefineSettings | None = None):

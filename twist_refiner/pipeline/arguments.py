@@ -131,14 +131,10 @@ def load_chains(path: str) -> list[Chain]:
         grandchild = item.get("grandchild") or None
         if grandchild is not None and not isinstance(grandchild, str):
             raise UsageError(f'{path}: chain {i + 1}: "grandchild" must be a bone name')
-        middle = item.get("middle") or []
-        if not isinstance(middle, list) or not all(isinstance(m, str) for m in middle):
-            raise UsageError(
-                f'{path}: chain {i + 1}: "middle" must be a list of the bone names between parent and child'
-            )
-        above = item.get("above") or []
-        if not isinstance(above, list) or not all(isinstance(m, str) for m in above):
-            raise UsageError(f'{path}: chain {i + 1}: "above" must be a list of the bone names above the parent')
+        for key, where in (("middle", "between parent and child"), ("above", "above the parent")):
+            names = item.get(key) or []
+            if not isinstance(names, list) or not all(isinstance(m, str) for m in names):
+                raise UsageError(f'{path}: chain {i + 1}: "{key}" must be a list of the bone names {where}')
         chain = report.chain_from_json(item)
         twin = next((k for k, c in enumerate(chains) if (c.parent, c.child) == (chain.parent, chain.child)), None)
         if twin is not None:
