@@ -293,6 +293,23 @@ def test_motion_numbers_from_bytes_are_floats_values_and_the_line_by_line_layout
     assert fast_used > 250
 
 
+def test_a_table_printed_at_one_precision_and_its_odd_tokens_are_read_as_float_reads_them():
+    """One precision throughout (the common file), then with tokens of other shapes among it:
+    no point, other precisions, and more digits than float64 holds as an integer."""
+    rng = np.random.default_rng(7)
+    for decimals in range(9):
+        table = rng.normal(size=(40, 6)) * 10.0 ** rng.integers(-2, 5, size=(40, 6))
+        tokens = [f"{v:.{decimals}f}" for v in table.ravel()]
+        odd = ["0", "-12", "+3.5", "5.", "-.125", "123456789012.3456", "-0.1234567890123456789", "98765432109876543"]
+        for case in (tokens, [odd[k % len(odd)] if k % 7 == 3 else t for k, t in enumerate(tokens)]):
+            body = "\n".join(" ".join(case[r * 6 : r * 6 + 6]) for r in range(40)) + "\n"
+            fast = motion_text._scan_bytes(body)
+            assert fast is not None, body[:80]
+            assert np.array_equal(fast.values, np.array(body.split(), dtype=float)), body[:80]
+            assert np.array_equal(np.signbit(fast.values), np.signbit(np.array(body.split(), dtype=float)))
+            assert fast.decimals == motion_text._scan_lines(body).decimals
+
+
 @pytest.mark.parametrize("body", ["1 2\n3\n", "1 2 3\n\n4 5\r\n", "1\n2 3 4\x0c5 6 7\n"])
 def test_lines_of_unequal_length_take_the_line_by_line_path_with_the_same_numbers(body):
     assert motion_text._scan_bytes(body) is None

@@ -2,8 +2,8 @@
 """The numbers of a BVH MOTION section: their values, and where each line and token lies.
 
 Reading a library at speed means not handing every number to Python's float(): a body of
-plain decimals (`-12.3456`: ASCII digits, signs, points and whitespace) is parsed by numpy in
-C and laid out from its bytes in a few vectorized passes. Anything else (exponents, nan,
+plain decimals (`-12.3456`: ASCII digits, signs, points and whitespace) is parsed and laid out
+from its bytes in a few vectorized passes. Anything else (exponents, nan,
 other characters) takes the line-by-line path, which gives the same values and layout. The
 layout lets `bvh.dumps` rewrite a changed token without splitting the whole text again.
 """
@@ -11,10 +11,10 @@ layout lets `bvh.dumps` rewrite a changed token without splitting the whole text
 from __future__ import annotations
 
 import re
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 
 @dataclass(frozen=True)
@@ -57,9 +57,9 @@ def _scan_bytes(body: str) -> MotionText | None:
     None where the text needs the line-by-line one.
 
     The layout comes from comparisons and searches on the bytes (no per-byte lookup tables or
-    running sums, which cost ten times more), the values from numpy's C table reader. A byte
-    other than those of `_PLAIN` (the other characters `str.splitlines` breaks at among them)
-    takes the line-by-line path.
+    running sums, which cost ten times more), the values from `_plain_values`. A byte other than
+    those of `_PLAIN` (the other characters `str.splitlines` breaks at among them) takes the
+    line-by-line path.
     """
     raw = body.encode("ascii")
     if raw.translate(None, _PLAIN):
@@ -72,10 +72,78 @@ def _scan_bytes(body: str) -> MotionText | None:
     counts = np.diff(np.append(first_tokens, first.size))
     if ((counts != 0) & (counts != counts.max(initial=0))).any():
         return None
-    values = _table_values(body) if first.size else np.empty(0)
-    if values is None or values.size != first.size:
+    if not first.size:
+        return MotionText(np.empty(0), first.astype(np.int64), first_tokens, 0)
+    ends = np.flatnonzero(~space & np.append(space[1:], True)) + 1
+    found = _plain_values(raw, data, first, ends)
+    if found is None:
         return None
-    return MotionText(values, first.astype(np.int64, copy=False), first_tokens, _decimals(body, data, space))
+    values, decimals = found
+    return MotionText(values, first.astype(np.int64, copy=False), first_tokens, decimals)
+
+
+WIDEST = 17
+"""The longest token read in bulk: a sign, a point and 15 digits, an integer float64 holds exactly."""
+
+TENS = np.array([float(10**k) for k in range(WIDEST)])
+"""Powers of ten, each exact in float64."""
+
+
+def _plain_values(raw: bytes, data: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, int] | None:
+    """Every token's value (float()'s bits) and the most digits after a point; None at a token
+    float() refuses ("1-2", "1.2.3"), whose verdict then comes from the line-by-line path.
+
+    A token of a sign, at most 15 digits and a point is the integer of its digits over a power of
+    ten, both exact in float64, so one division rounds it as float() does. Tokens of one shape
+    (length, point, sign) are read as rows of bytes whose columns are each one power of ten, so a
+    table printed with one precision takes a few passes. Other tokens go to float() one by one.
+    """
+    lead = data[starts]
+    signed = (lead == ord("-")) | (lead == ord("+"))
+    if raw.count(b"-") + raw.count(b"+") != np.count_nonzero(signed):
+        return None  # a sign inside a token
+    length = ends - starts
+    points, after = _points(raw, data, starts, ends)
+    count = length - points - signed
+    plain = (points <= 1) & (count >= 1) & (count <= 15)
+    shape = np.where(plain, (length * (WIDEST + 1) + after + 1) * 2 + signed, -1)
+    mantissa = np.zeros(starts.size)
+    for key in np.flatnonzero(np.bincount(shape[plain])).tolist():
+        width, point, sign = key // 2 // (WIDEST + 1), key // 2 % (WIDEST + 1) - 1, key % 2
+        group = np.flatnonzero(shape == key)
+        rows = sliding_window_view(data, width)[starts[group]]
+        place = width - 1 - np.arange(width)  # bytes to each column's right, the point's among them
+        power = TENS[place - (place > point) * (point >= 0)]
+        power[(place == point) | (np.arange(width) < sign)] = 0.0
+        mantissa[group] = np.einsum("ij,j->i", rows, power) - ord("0") * power.sum()
+    frac = np.maximum(after, 0)
+    values = mantissa / TENS[np.minimum(frac, WIDEST - 1)]
+    np.negative(values, out=values, where=lead == ord("-"))
+    for i in np.flatnonzero(~plain).tolist():
+        try:
+            values[i] = float(raw[starts[i] : ends[i]])
+        except ValueError:
+            return None
+    return values, int(frac.max(initial=0))
+
+
+def _points(raw: bytes, data: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each token's count of points, and the digits after its point (-1 for none; any one of several).
+
+    A table is printed with one precision: where every point of the text sits that far from the end
+    of a token, no search is needed to know whose it is."""
+    first = raw.find(b".")
+    if first < 0:
+        return np.zeros(starts.size, dtype=np.int64), np.full(starts.size, -1)
+    guess = int(ends[np.searchsorted(ends, first, side="right")]) - 1 - first
+    hit = (data[np.maximum(ends - 1 - guess, 0)] == ord(".")) & (ends - starts > guess)
+    if np.count_nonzero(hit) == raw.count(b"."):
+        return hit.astype(np.int64), np.where(hit, guess, -1)
+    dots = np.flatnonzero(data == ord("."))
+    owner = np.searchsorted(ends, dots, side="right")
+    after = np.full(starts.size, -1)
+    after[owner] = ends[owner] - 1 - dots
+    return np.bincount(owner, minlength=starts.size), after
 
 
 def _line_starts(raw: bytes, data: np.ndarray) -> np.ndarray:
@@ -88,39 +156,3 @@ def _line_starts(raw: bytes, data: np.ndarray) -> np.ndarray:
         breaks = np.flatnonzero(data == 10)
     ends = breaks + 1 if breaks.size and breaks[-1] == data.size - 1 else np.append(breaks + 1, data.size)
     return np.concatenate(([0], ends)).astype(np.int64, copy=False)
-
-
-def _table_values(body: str) -> np.ndarray | None:
-    """Every number of a regular table of plain decimals, in order; None at a token that is not
-    one ("1-2", "1.2.3"): float's verdict then comes from the line-by-line path."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        try:
-            return np.loadtxt(body.splitlines(), dtype=np.float64, ndmin=2).reshape(-1)
-        except (ValueError, UserWarning):
-            return None
-
-
-def _decimals(body: str, data: np.ndarray, space: np.ndarray) -> int:
-    """The most digits after a decimal point (all that follows a point in a checked token is digits).
-
-    A table is printed with one precision: the first point's count is taken when one gather shows
-    that no point runs on past it; otherwise each pass keeps the points that run on one digit more.
-    """
-    dots = np.flatnonzero(data == ord("."))
-    if dots.size == 0:
-        return 0
-    first = int(dots[0])
-    guess = len(body[first + 1 : first + 64]) - len(body[first + 1 : first + 64].lstrip("0123456789"))
-    if _ended(space, dots + guess + 1).all():
-        return guess
-    run = 0
-    while dots.size:
-        dots = dots[~_ended(space, dots + run + 1)]
-        run += dots.size > 0
-    return run
-
-
-def _ended(space: np.ndarray, at: np.ndarray) -> np.ndarray:
-    """Whether a token has ended by each offset: a space there, or the end of the text."""
-    return np.take(space, at, mode="clip") | (at >= space.size)
