@@ -106,16 +106,8 @@ def _plain_values(raw: bytes, data: np.ndarray, starts: np.ndarray, ends: np.nda
     points, after = _points(raw, data, starts, ends)
     count = length - points - signed
     plain = (points <= 1) & (count >= 1) & (count <= 15)
-    shape = np.where(plain, (length * (WIDEST + 1) + after + 1) * 2 + signed, -1)
-    mantissa = np.zeros(starts.size)
-    for key in np.flatnonzero(np.bincount(shape[plain])).tolist():
-        width, point, sign = key // 2 // (WIDEST + 1), key // 2 % (WIDEST + 1) - 1, key % 2
-        group = np.flatnonzero(shape == key)
-        rows = sliding_window_view(data, width)[starts[group]]
-        place = width - 1 - np.arange(width)  # bytes to each column's right, the point's among them
-        power = TENS[place - (place > point) * (point >= 0)]
-        power[(place == point) | (np.arange(width) < sign)] = 0.0
-        mantissa[group] = np.einsum("ij,j->i", rows, power) - ord("0") * power.sum()
+    shape = np.where(plain, (length * (WIDEST + 1) + after + 1) * 2 + signed, -1).astype(np.int16)
+    mantissa = _mantissas(data, starts, shape)
     frac = np.maximum(after, 0)
     values = mantissa / TENS[np.minimum(frac, WIDEST - 1)]
     np.negative(values, out=values, where=lead == ord("-"))
@@ -125,6 +117,29 @@ def _plain_values(raw: bytes, data: np.ndarray, starts: np.ndarray, ends: np.nda
         except ValueError:
             return None
     return values, int(frac.max(initial=0))
+
+
+def _mantissas(data: np.ndarray, starts: np.ndarray, shape: np.ndarray) -> np.ndarray:
+    """The integer of each token's digits, by groups of one shape (-1: not read here, 0).
+
+    The groups come from one stable sort of the small shape codes, so a text of many shapes
+    costs no more passes over its tokens than one of a single shape."""
+    mantissa = np.zeros(starts.size)
+    order = np.argsort(shape, kind="stable")
+    ordered = shape[order]
+    cuts = np.flatnonzero(ordered[1:] != ordered[:-1]) + 1
+    for begin, end in zip([0, *cuts.tolist()], [*cuts.tolist(), order.size], strict=True):
+        key = int(ordered[begin])
+        if key < 0:
+            continue
+        width, point, sign = key // 2 // (WIDEST + 1), key // 2 % (WIDEST + 1) - 1, key % 2
+        group = order[begin:end]
+        place = width - 1 - np.arange(width)  # bytes to each column's right, the point's among them
+        power = TENS[place - (place > point) * (point >= 0)]
+        power[(place == point) | (np.arange(width) < sign)] = 0.0
+        rows = sliding_window_view(data, width)[starts[group]]
+        mantissa[group] = np.einsum("ij,j->i", rows, power) - ord("0") * power.sum()
+    return mantissa
 
 
 def _points(raw: bytes, data: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
