@@ -310,6 +310,27 @@ def test_a_table_printed_at_one_precision_and_its_odd_tokens_are_read_as_float_r
             assert fast.decimals == motion_text._scan_lines(body).decimals
 
 
+def test_tokens_of_random_digits_signs_and_points_are_read_as_float_reads_them_or_left_to_it():
+    """Whatever a token of those bytes is ("-.5", "1.2.3", "+-1", "0000000000000000001.5"), the bulk
+    reader gives float()'s value, or declines and leaves the verdict to the line-by-line path."""
+    rng = np.random.default_rng(11)
+    alphabet = list("0123456789" * 3 + "+-.")
+    read = 0
+    for _ in range(2500):
+        width = rng.integers(1, 5)
+        lines = [" ".join("".join(rng.choice(alphabet, size=rng.integers(1, 22))) for _ in range(width))]
+        lines += [lines[0]] * int(rng.integers(0, 3))
+        body = "\n".join(lines) + "\n"
+        fast = motion_text._scan_bytes(body)
+        if fast is None:
+            continue
+        read += 1
+        expected = np.array(body.split(), dtype=float)  # raises where float() refuses a token
+        assert np.array_equal(fast.values, expected) and np.array_equal(np.signbit(fast.values), np.signbit(expected))
+        assert fast.decimals == motion_text._scan_lines(body).decimals, body
+    assert read > 200
+
+
 @pytest.mark.parametrize("body", ["1 2\n3\n", "1 2 3\n\n4 5\r\n", "1\n2 3 4\x0c5 6 7\n"])
 def test_lines_of_unequal_length_take_the_line_by_line_path_with_the_same_numbers(body):
     assert motion_text._scan_bytes(body) is None
