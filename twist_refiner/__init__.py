@@ -22,10 +22,13 @@ def _blender_modules() -> tuple:
 
 
 def _cli_command(argv: list[str]) -> int:
-    """The batch, imported only when the command runs."""
+    """The batch, imported only when the command runs, after the workers it asks for have started."""
+    from .pipeline import cli, launch
+
+    early = launch.start_early(list(argv), cli.worker_command())
     from .pipeline import run
 
-    return run.cli_command(argv)
+    return run.cli_command(argv, early)
 
 
 def register() -> None:

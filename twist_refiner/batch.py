@@ -22,6 +22,10 @@ if __name__ == "__main__":
     # Run as a file: load the package from the folder that holds it (the repository root,
     # or the extensions folder for an installed copy).
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+    from twist_refiner.pipeline import cli, launch
+
+    # Workers of the BVH path start before Blender's module is imported, which their start overlaps.
+    early = launch.start_early(launch.script_arguments(sys.argv), cli.worker_command())
     from twist_refiner.pipeline import run
 
-    run.exit_now(run.main_from_script())
+    run.exit_now(run.main_from_script(early))

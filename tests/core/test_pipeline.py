@@ -12,6 +12,7 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -19,7 +20,7 @@ import pytest
 
 from tests.core.helpers import twisted_walk_file
 from twist_refiner.core.chains import Chain
-from twist_refiner.pipeline import arguments, cli, files, pool, report
+from twist_refiner.pipeline import arguments, cli, files, launch, pool, report
 from twist_refiner.pipeline.files import Item
 
 
@@ -337,3 +338,89 @@ def test_a_chain_read_with_the_bones_above_its_parent_keeps_them_in_reports_and_
     path.write_text(json.dumps([{"parent": "lShldrTwist", "child": "lForearmBend", "above": "lShldrBend"}]))
     with pytest.raises(arguments.UsageError, match='"above" must be a list'):
         arguments.load_chains(str(path))
+
+
+REPO = Path(__file__).resolve().parents[2]
+BESIDE = min(2, os.cpu_count() or 1) - 1
+"""Workers `--jobs 2` starts beside the parent: none on a machine of one CPU."""
+
+
+def test_the_workers_a_run_asks_for_are_read_from_its_arguments_before_they_are_checked():
+    assert launch.asked_workers(["a.bvh", "--jobs", "2", "-o", "out"]) == BESIDE
+    assert launch.asked_workers(["a.bvh", "-j2", "--threshold", "0"]) == BESIDE
+    for argv in (
+        ["a.bvh", "-o", "out"],
+        ["--jobs", "2", "--scheduler", "tcp://h:1"],
+        ["--jobs", "2", "--bvh-through-blender"],
+        ["--jobs", "two"],
+        ["--jobs"],
+        [launch.WORKER_FLAG, launch.FROM_STDIN],
+    ):
+        assert launch.asked_workers(argv) == 0, argv
+
+
+def _ended(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True
+
+
+def test_a_worker_started_early_does_its_job_or_ends_unused(tmp_path, monkeypatch):
+    """`--jobs 2` starts its worker with the program, before the run has found its files: the run
+    hands it its job; one the run does not take, or whose parent is gone, ends with nothing left."""
+    if not BESIDE:
+        pytest.skip("one CPU: --jobs 2 starts no worker beside the parent")
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the run folders
+    clip = twisted_walk_file(tmp_path / "walk.bvh")
+    item = Item(str(clip), str(tmp_path / "out" / "walk.bvh"), "bvh")
+    options = parse(str(clip), "--output", str(tmp_path / "out")).options
+    early = launch.start_early([str(clip), "--jobs", "2"], cli.worker_command())
+    worker = pool._start(early.workdir, 1, [0], [item], options, early.command, early)
+    assert worker.proc.wait(timeout=60) == 0, worker.log.read_text()
+    assert Path(item.output).is_file() and b'"done"' in worker.partial.read_bytes()
+    early.stop()
+    unused = launch.start_early([str(clip), "--jobs", "2"], cli.worker_command())
+    proc = unused.waiting[1]
+    unused.stop()
+    assert proc.poll() is not None and not list(tmp_path.glob("twist_refiner_batch_*"))
+    code = (
+        f"import sys; sys.path.insert(0, {str(REPO)!r}); from twist_refiner.pipeline import cli, launch; "
+        "e = launch.start_early(['--jobs', '2'], cli.worker_command()); print(e.waiting[1].pid)"
+    )
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    orphan = int(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env).stdout)
+    deadline = time.monotonic() + 30
+    while not _ended(orphan) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _ended(orphan)
+
+
+def test_a_run_that_takes_no_worker_stops_the_one_it_started(tmp_path):
+    """A bad argument, or one file (which the parent takes alone), leaves no worker process and no
+    run folder behind, in a real process of the command."""
+    clip = twisted_walk_file(tmp_path / "walk.bvh")
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    env = {**os.environ, "TMPDIR": str(runs)}
+    for extra, status in ((["--threshold", "0"], arguments.EXIT_USAGE), ([], arguments.EXIT_OK)):
+        argv = [str(clip), "--jobs", "2", "--output", str(tmp_path / "out"), "--overwrite", *extra]
+        done = subprocess.run(
+            [sys.executable, "-m", "twist_refiner.pipeline.cli", *argv],
+            cwd=REPO,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert done.returncode == status, done.stdout + done.stderr
+        assert not list(runs.iterdir())
+        assert not [d for d in Path("/proc").iterdir() if d.name.isdigit() and _environ_names(d, runs)]
+
+
+def _environ_names(proc: Path, folder: Path) -> bool:
+    """Whether a process's environment names `folder` (a worker's TMPDIR lies in its run folder)."""
+    try:
+        return str(folder).encode() in (proc / "environ").read_bytes()
+    except OSError:
+        return False

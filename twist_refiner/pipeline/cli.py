@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import NoReturn
 
-from . import bvh_direct, drive
+from . import launch
 
 PROG = "twist-refiner"
 ROOT = Path(__file__).resolve().parents[2]
@@ -29,16 +29,20 @@ def worker_command(items=None, options=None) -> list[str]:
 def worker_main() -> NoReturn:
     """A worker process: its job, then its end without the interpreter's teardown, since the
     parent waits for that end, often as the last thing of a run."""
+    from . import drive
+
     drive.end_process(main())
 
 
-BACKEND = drive.Backend(bvh_direct.process, worker_command, None, "worker processes")
-
-
 def main(argv: list[str] | None = None) -> int:
-    """The console command; returns its exit status."""
+    """The console command; returns its exit status. Its workers start first, so that their start
+    overlaps this process's imports."""
     args = list(sys.argv[1:] if argv is None else argv)
-    return drive.no_traceback(lambda: drive.run(args, PROG, BACKEND), PROG)
+    early = launch.start_early(args, worker_command())
+    from . import bvh_direct, drive
+
+    backend = drive.Backend(bvh_direct.process, worker_command, None, "worker processes")
+    return drive.no_traceback(lambda: drive.run(args, PROG, backend, early), PROG)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import NoReturn
 
-from . import arguments, files, pool, progress, report, steps
+from . import arguments, files, launch, pool, progress, report, steps
 from .arguments import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, Options
 
 
@@ -64,23 +64,26 @@ def _interrupts_raise() -> Iterator[None]:
             signal.signal(s, signal.SIG_DFL if handler is None else handler)
 
 
-def run(argv: list[str], prog: str, backend: Backend) -> int:
-    """The batch command: parse `argv` (the arguments after `--`), process, report."""
+def run(argv: list[str], prog: str, backend: Backend, early: launch.Early | None = None) -> int:
+    """The batch command: parse `argv` (the arguments after `--`), process, report. `early`: the
+    workers the entry point started from the arguments, which the run takes or stops."""
     steps.interrupted.clear()
     try:
         with _interrupts_raise():
-            if len(argv) == 2 and argv[0] == pool.WORKER_FLAG:
+            if len(argv) == 2 and argv[0] == launch.WORKER_FLAG:
                 return pool.run_worker(argv[1], backend.process)
-            return _run(argv, prog, backend)
+            return _run(argv, prog, backend, early)
     except KeyboardInterrupt:
         print("Interrupted: no partial output files were left.", file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:
+        if early is not None:
+            early.stop()
         if backend.finish is not None:
             backend.finish()
 
 
-def _run(argv: list[str], prog: str, backend: Backend) -> int:
+def _run(argv: list[str], prog: str, backend: Backend, early: launch.Early | None) -> int:
     parser = arguments.build_parser(prog, backend.worker_noun)
     try:
         request = arguments.validate(parser.parse_args(argv))
@@ -101,10 +104,12 @@ def _run(argv: list[str], prog: str, backend: Backend) -> int:
         return EXIT_USAGE if exc.code else EXIT_OK
     except arguments.UsageError as exc:
         return arguments.print_usage_error(parser, str(exc))
-    return _process_all(request, items, backend, client)
+    return _process_all(request, items, backend, client, early)
 
 
-def _process_all(request: arguments.Request, items: list[files.Item], backend: Backend, client) -> int:
+def _process_all(
+    request: arguments.Request, items: list[files.Item], backend: Backend, client, early: launch.Early | None
+) -> int:
     """Process the items (on the cluster of `client`, if any), show progress and the totals;
     write the report, also when interrupted (the files not done are listed as such)."""
     finished: dict[int, report.FileRecord] = {}
@@ -129,7 +134,7 @@ def _process_all(request: arguments.Request, items: list[files.Item], backend: B
         elif jobs > 1 or limit is not None:  # a time limit is kept from outside the worker
             own = backend.process if parent_takes else None
             command = backend.worker_command(items, request.options)
-            pool.run_parallel(items, request.options, jobs, command, emit, limit, own)
+            pool.run_parallel(items, request.options, jobs, command, emit, limit, own, early)
         else:
             for i, item in enumerate(items):
                 emit(i, backend.process(item, request.options))

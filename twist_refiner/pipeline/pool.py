@@ -18,19 +18,17 @@ import os
 import shutil
 import signal
 import subprocess
-import tempfile
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from . import launch
 from .arguments import EXIT_INTERRUPTED, EXIT_OK, Options
 from .files import Item, remove_temps
+from .launch import CLAIMS
 from .report import FileRecord
-
-WORKER_FLAG = "--twist-refiner-worker"
-"""`batch.py -- --twist-refiner-worker JOB.json`: how the parent starts a worker (internal)."""
 
 EXIT_GRACE = 20.0
 """Seconds a worker whose parent is gone gets to stop cleanly before it ends itself."""
@@ -144,9 +142,18 @@ class _Worker:
         )
 
 
-def _start(workdir: Path, n: int, order: list[int], items: list[Item], options: Options, command: list[str]) -> _Worker:
-    """Write worker `n`'s job file (the files it may take, in its order) and start it."""
-    job, partial, log = workdir / f"job{n}.json", workdir / f"partial{n}.jsonl", workdir / f"worker{n}.log"
+def _start(
+    workdir: Path,
+    n: int,
+    order: list[int],
+    items: list[Item],
+    options: Options,
+    command: list[str],
+    early: launch.Early | None = None,
+) -> _Worker:
+    """Write worker `n`'s job file (the files it may take, in its order) and hand it to the worker
+    started early with that number, or start one."""
+    job, partial = workdir / f"job{n}.json", workdir / f"partial{n}.jsonl"
     job.write_text(
         json.dumps(
             {
@@ -160,20 +167,8 @@ def _start(workdir: Path, n: int, order: list[int], items: list[Item], options: 
             }
         )
     )
-    # The worker's own temp folder inside the run's: what it leaves there (Blender's session
-    # folder, when it is stopped before it can remove it) goes with the run's folder.
-    scratch = workdir / f"tmp{n}"
-    scratch.mkdir()
-    env = {**os.environ, "TMPDIR": str(scratch)}
-    with open(log, "wb") as out:
-        proc = subprocess.Popen(
-            [*command, WORKER_FLAG, str(job)], stdin=subprocess.DEVNULL, stdout=out, stderr=out, env=env
-        )
-    return _Worker(proc, n, order, partial, log)
-
-
-CLAIMS = "claims"
-"""The run folder's folder of claims, one file per file taken (`claim`)."""
+    proc = (early.take(n, job) if early is not None else None) or launch.launch(workdir, n, command, str(job))
+    return _Worker(proc, n, order, partial, workdir / f"worker{n}.log")
 
 
 def run_parallel(
@@ -184,14 +179,15 @@ def run_parallel(
     emit: Emit,
     timeout: float | None = None,
     own: Callable[[Item, Options], FileRecord] | None = None,
+    early: launch.Early | None = None,
 ) -> list[FileRecord]:
-    """Process the items in `jobs` takers: worker processes started with `command`, and, with
-    `own` (the per-file job, where it cannot crash the parent) and no `timeout`, the parent itself
-    as one of them. A file that takes longer than `timeout` seconds is stopped and reported; the
-    others go on."""
+    """Process the items in `jobs` takers: worker processes started with `command` (those started
+    `early` with it, first), and, with `own` (the per-file job, where it cannot crash the parent)
+    and no `timeout`, the parent itself as one of them. A file that takes longer than `timeout`
+    seconds is stopped and reported; the others go on."""
     records: list[FileRecord | None] = [None] * len(items)
-    workdir = Path(tempfile.mkdtemp(prefix="twist_refiner_batch_"))
-    (workdir / CLAIMS).mkdir()
+    early = early if early is not None and early.command == command else None
+    workdir = early.workdir if early is not None else launch.run_folder()
     workers: list[_Worker] = []
     takes = own is not None and timeout is None
     try:
@@ -200,7 +196,8 @@ def run_parallel(
             plan = orders(items, min(jobs, len(todo)), todo)
             mine = plan.pop(0) if takes and len(plan) > 1 else []
             batch = [
-                _start(workdir, len(workers) + n + 1, order, items, options, command) for n, order in enumerate(plan)
+                _start(workdir, len(workers) + n + 1, order, items, options, command, early)
+                for n, order in enumerate(plan)
             ]
             workers += batch
             for index in mine:
@@ -277,9 +274,13 @@ def _stop_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
-def run_worker(job_path: str, process: Callable[[Item, Options], FileRecord]) -> int:
-    """Process the files of a job that no other taker has claimed, appending one JSON line per
-    file to the partial report, and a last one when every file is done."""
+def run_worker(argument: str, process: Callable[[Item, Options], FileRecord]) -> int:
+    """Process the files of a job (its file, or the path sent on stdin) that no other taker has
+    claimed, appending one JSON line per file to the partial report, and a last one when every
+    file is done. A worker started early whose run needs it not ends at once."""
+    job_path = launch.job_path(argument)
+    if job_path is None:
+        return EXIT_OK
     job = json.loads(Path(job_path).read_text())
     _stop_with_parent(job["parent"])
     options = Options.from_json(job["options"])

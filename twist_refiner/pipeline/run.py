@@ -17,7 +17,7 @@ from typing import NoReturn
 import bpy
 
 from .. import CLI_ID
-from . import arguments, cli, drive, formats, job
+from . import arguments, cli, drive, formats, job, launch
 from .arguments import Options
 from .files import Item
 
@@ -49,17 +49,13 @@ BACKEND = drive.Backend(
 last input (a .blend with a Python driver makes 4.5's module hang in its teardown)."""
 
 
-def run(argv: list[str], prog: str = arguments.PROG) -> int:
-    """The batch command: parse `argv` (the arguments after `--`), process, report."""
-    return drive.run(argv, prog, BACKEND)
+def run(argv: list[str], prog: str = arguments.PROG, early: launch.Early | None = None) -> int:
+    """The batch command: parse `argv` (the arguments after `--`), process, report; `early`: the
+    workers started from the arguments before Blender's module was imported."""
+    return drive.run(argv, prog, BACKEND, early)
 
 
-def _script_argv() -> list[str]:
-    argv = sys.argv
-    return argv[argv.index("--") + 1 :] if "--" in argv else argv[1:]
-
-
-def main_from_script() -> int:
+def main_from_script(early: launch.Early | None = None) -> int:
     """Entry point for `blender -b --python batch.py -- ...` and `python batch.py -- ...`.
 
     Sets aside any other enabled copy, registers this one unless it is registered already, and
@@ -74,7 +70,7 @@ def main_from_script() -> int:
         if registered_here:
             register()
         try:
-            return run(_script_argv())
+            return run(launch.script_arguments(sys.argv), early=early)
         finally:
             if registered_here:
                 unregister()
@@ -110,7 +106,7 @@ def exit_now(status: int) -> NoReturn:
     drive.end_process(status)
 
 
-def cli_command(argv: list[str]) -> int:
+def cli_command(argv: list[str], early: launch.Early | None = None) -> int:
     """`blender -c twist_refiner ...`: Blender exits with the status returned here."""
     prog = f"blender -c {CLI_ID}"
-    return drive.no_traceback(lambda: run(list(argv), prog=prog), prog)
+    return drive.no_traceback(lambda: run(list(argv), prog=prog, early=early), prog)
