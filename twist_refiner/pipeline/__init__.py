@@ -6,6 +6,7 @@ Modules, in the order a run uses them (* needs Blender):
 - `files`: which files, their output paths, atomic writes;
 - `formats`*: reading and writing .bvh, .fbx and .blend through Blender;
 - `job`*: one file, start to end, into a typed `report.FileRecord`;
+- `launch`: starting those workers, as the program starts where `--jobs` asks for them;
 - `pool`: worker processes for `--jobs N`;
 - `report`: the report's JSON schema (also for exports of the panel's results);
 - `run`*: the entry points and their exit statuses.

@@ -93,7 +93,7 @@ def build_parser(prog: str = PROG, worker_noun: str = "Blender processes") -> ar
         "--bvh-through-blender",
         action="store_true",
         help="read and write .bvh files through Blender's importer instead of the built-in reader (same "
-        "result, about 10x slower; .fbx and .blend always go through Blender)",
+        "result, over 10x slower; .fbx and .blend always go through Blender)",
     )
     parser.add_argument(
         "--timeout",
