@@ -152,12 +152,14 @@ def test_binary_reports_its_version(blender: Blender, tmp_path: Path):
 # --- blender -b --python twist_refiner/batch.py -- ... -----------------------------------
 
 
-def test_script_refines_clips_exit_0(blender: Blender, tmp_path: Path, cmu_dir: Path):
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_script_refines_clips_exit_0(blender: Blender, tmp_path: Path, cmu_dir: Path, jobs: str):
+    """In one process, and with a worker started with the program beside it (`--jobs 2`)."""
     made = twisted_clips(cmu_dir, tmp_path / "in")
     inputs = sorted((tmp_path / "in").iterdir())
     before = {p: digest(p) for p in inputs}
     out_dir = tmp_path / "out"
-    args = fill(readme_command("--python"), inputs, out_dir, "--report", str(tmp_path / "report.json"))
+    args = fill(readme_command("--python"), inputs, out_dir, "--report", str(tmp_path / "report.json"), "--jobs", jobs)
     done = blender.run(*args, home=tmp_path / "home", cwd=REPO)
     context = no_traceback(done)
     assert done.returncode == EXIT_OK, context
@@ -238,10 +240,11 @@ def test_script_runs_its_own_copy_beside_an_older_installed_one(blender: Blender
     assert "refined: PointerProperty" not in left.read_text()  # the installed copy is left as it was
 
 
-def test_command_refines_clips_exit_0(blender: Blender, installed: Path, tmp_path: Path, cmu_dir: Path):
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_command_refines_clips_exit_0(blender: Blender, installed: Path, tmp_path: Path, cmu_dir: Path, jobs: str):
     made = twisted_clips(cmu_dir, tmp_path / "in")
     report = tmp_path / "report.json"
-    args = fill(readme_command("-c"), [tmp_path / "in"], tmp_path / "out", "--report", str(report))
+    args = fill(readme_command("-c"), [tmp_path / "in"], tmp_path / "out", "--report", str(report), "--jobs", jobs)
     done = blender.run(*args, home=installed, cwd=tmp_path)
     context = no_traceback(done)
     assert done.returncode == EXIT_OK, context
