@@ -136,6 +136,8 @@ def _process_all(
             command = backend.worker_command(items, request.options)
             pool.run_parallel(items, request.options, jobs, command, emit, limit, own, early)
         else:
+            if early is not None:
+                early.stop()  # the run needs no worker: it ends now, not with the run
             for i, item in enumerate(items):
                 emit(i, backend.process(item, request.options))
     except KeyboardInterrupt:

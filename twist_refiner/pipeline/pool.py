@@ -186,7 +186,9 @@ def run_parallel(
     and no `timeout`, the parent itself as one of them. A file that takes longer than `timeout`
     seconds is stopped and reported; the others go on."""
     records: list[FileRecord | None] = [None] * len(items)
-    early = early if early is not None and early.command == command else None
+    if early is not None and early.command != command:
+        early.stop()  # started for the BVH path, and these files go through Blender
+        early = None
     workdir = early.workdir if early is not None else launch.run_folder()
     workers: list[_Worker] = []
     takes = own is not None and timeout is None
