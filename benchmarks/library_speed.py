@@ -20,7 +20,8 @@ twist errors, as the tests draw them), every run exactly as a user starts it:
    at `--jobs 2`, where a worker's start weighs less than on 98 clips;
 4. the `twist-refiner` command on a Dask cluster started here (a scheduler and two workers on
    127.0.0.1, from .venvs/dask), its files/s, and whether its outputs are byte for byte the
-   local run's.
+   local run's; then over the REPEAT-times list, where the client's start and connection weigh
+   less.
 """
 
 from __future__ import annotations
@@ -275,12 +276,19 @@ def main() -> int:
         with dask_cluster(work) as (address, env):
             local = command_run([str(clips), "--output", str(work / "local")], env)
             remote = command_run([str(clips), "--output", str(work / "remote"), "--scheduler", address], env)
+            remote_many = command_run(
+                [str(many), "--recursive", "--output", str(work / "remote_many"), "--scheduler", address], env
+            )
         same = digests(work / "local") == digests(work / "remote") and digests(work / "local") == digests(
             work / "direct1_0_0"
         )
         print(
             f"twist-refiner, local --jobs 1: {len(files) / local:.2f} files/s; Dask, 2 workers on 127.0.0.1: "
             f"{len(files) / remote:.2f} files/s; outputs byte-identical to the local runs: {same}"
+        )
+        print(
+            f"the {listed} files on Dask: {listed / remote_many:.2f} files/s (the command's whole wall, its start and "
+            f"the connection included; locally {rate(repeated.report):.2f} at --jobs 1, {rate(both):.2f} at --jobs 2)"
         )
     finally:
         shutil.rmtree(work, ignore_errors=True)
