@@ -96,7 +96,9 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """np.cross of (..., 3) vectors, the same values without its per-call cost (about 20 µs a call)."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0], out[..., 1], out[..., 2] = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    return out
 
 
 def half_angle_cos_sin(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -178,7 +180,8 @@ def twist_angle(q: np.ndarray, axis: np.ndarray) -> np.ndarray:
     Equal to the paper's direct method (Eq. 3-8). Where the swing is 180° the twist is
     undefined; the projection is then zero and the angle returned is 0, never NaN.
     """
-    return twist_swing_angles(q, axis)[0]
+    q = np.asarray(q, dtype=float)
+    return twist_from_parts(q[..., 0], _axial(q, axis))
 
 
 def twist_swing_angles(q: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -188,9 +191,13 @@ def twist_swing_angles(q: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.
     cosine is sqrt(w² + p²), so both come from two numbers per rotation.
     """
     q = np.asarray(q, dtype=float)
+    return twist_swing_from_parts(q[..., 0], _axial(q, axis), np.einsum("...i,...i->...", q, q))
+
+
+def _axial(q: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """q.xyz · axis, the axis made unit first."""
     axis = normalize_vector(axis)
-    proj = along(q[..., 1:], axis) if axis.ndim == 1 else np.sum(q[..., 1:] * axis, axis=-1)
-    return twist_swing_from_parts(q[..., 0], proj, np.einsum("...i,...i->...", q, q))
+    return along(q[..., 1:], axis) if axis.ndim == 1 else np.sum(q[..., 1:] * axis, axis=-1)
 
 
 def twist_from_parts(w: np.ndarray, proj: np.ndarray) -> np.ndarray:
@@ -309,15 +316,14 @@ def from_matrix(m: np.ndarray) -> np.ndarray:
 
 def to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices (..., 3, 3) from unit quaternions."""
-    w, x, y, z = np.moveaxis(normalize(q), -1, 0)
-    return np.stack(
-        (
-            np.stack((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)), -1),
-            np.stack((2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)), -1),
-            np.stack((2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)), -1),
-        ),
-        axis=-2,
-    )
+    q = normalize(q)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    # Written entry by entry: four np.stack calls cost more than the arithmetic for a few rests.
+    m = np.empty((*q.shape[:-1], 3, 3))
+    m[..., 0, 0], m[..., 0, 1], m[..., 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    m[..., 1, 0], m[..., 1, 1], m[..., 1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    m[..., 2, 0], m[..., 2, 1], m[..., 2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    return m
 
 
 _AXIS_INDEX = {"X": 0, "Y": 1, "Z": 2}
