@@ -627,3 +627,34 @@ def test_a_parent_read_with_the_bones_above_it_is_read_as_the_whole_segment():
     assert [(iv.first, iv.last) for iv in split.intervals] == [(iv.first, iv.last) for iv in whole.intervals]
     assert np.allclose(split.offset, whole.offset, atol=1e-9)
     assert np.degrees(Q.angle_between(Q.multiply(swing, split.parent), whole.parent)).max() < 1e-9
+
+
+def test_chains_refined_together_give_what_each_gives_alone_bit_for_bit():
+    """The block pass over chains, the batched geometry normalization and the per-chain split of the
+    jumps must not move a bit: each chain alone, with its own unnormalized geometry, gives the same."""
+    rng = np.random.default_rng(7)
+    rotations, chains, geoms = {}, [], {}
+    for k in range(5):
+        chain = Chain(f"P{k}", f"C{k}")
+        unit = engine.ChainGeometry(
+            Q.normalize_vector(rng.normal(size=3)), Q.from_axis_angle(rng.normal(size=3), rng.uniform(0.0, 2.0))
+        )
+        offset = np.zeros(480)
+        first = int(rng.integers(50, 300))
+        offset[first : first + 20] = np.radians(60.0 - 25.0 * k)
+        rotations[chain.parent], rotations[chain.child] = engine.add_twist(
+            *limb_motion(4.0, 120.0, seed=k), unit, offset
+        )
+        geoms[chain] = engine.ChainGeometry(3.0 * unit.axis, 2.0 * unit.child_rest, rng.normal(size=3))
+        chains.append(chain)
+    _, together = engine.refine_chains(rotations, chains, geoms, fps=120.0)
+    for chain in chains:
+        alone = engine.refine_chain(rotations[chain.parent], rotations[chain.child], geoms[chain], fps=120.0)
+        for got, want in zip(
+            (together[chain].parent, together[chain].child, together[chain].offset),
+            (alone.parent, alone.child, alone.offset),
+            strict=True,
+        ):
+            assert np.array_equal(got, want)
+        assert together[chain].intervals == alone.intervals
+    assert any(together[chain].intervals for chain in chains)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from itertools import pairwise
 from typing import NamedTuple
 
 import numpy as np
@@ -384,10 +385,11 @@ def _local_baseline(x: np.ndarray) -> np.ndarray:
     """Median of the two steps before and the two after each step, along the last axis."""
     first, last = x[..., :1], x[..., -1:]
     p = np.concatenate((first, first, x, last, last), axis=-1)
-    a, b, c, d = p[..., :-4], p[..., 1:-3], p[..., 3:-1], p[..., 4:]
     # The middle two of four values: the larger of the pairs' minima and the smaller of
-    # their maxima.
-    return 0.5 * (np.maximum(np.minimum(a, b), np.minimum(c, d)) + np.minimum(np.maximum(a, b), np.maximum(c, d)))
+    # their maxima. The pair after a step is the pair before the step three on, so each
+    # pair's minimum and maximum is taken once.
+    low, high = np.minimum(p[..., :-1], p[..., 1:]), np.maximum(p[..., :-1], p[..., 1:])
+    return 0.5 * (np.maximum(low[..., :-3], low[..., 3:]) + np.minimum(high[..., :-3], high[..., 3:]))
 
 
 class Jumps(NamedTuple):
@@ -448,7 +450,6 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     Signals are (C, S) for C chains (or (S,) for one); the result has one entry per chain.
     """
     counter, common, other = (np.atleast_2d(x) for x in signals)
-    chains = counter.shape[0]
     tau, window = limits.tau, limits.window
     # Each signal against the median of its neighbours. Jumps a few steps apart spoil
     # each other's median, so each suspect step (any signal out of line) is measured
@@ -483,18 +484,18 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     ramped = jumped & beside
     before, after = np.full(counter.shape, np.nan), np.full(counter.shape, np.nan)
     before[ramped], after[ramped] = _paces_beside(counter, np.nonzero(ramped), limits.ramp)
-    out = []
-    for k in range(chains):
-        at, maybe = np.flatnonzero(found[k]), np.flatnonzero(weak[k])
-        rows = (jump[k], purity[k], sharp[k], slack[k], counter[k], before[k], after[k])
-        out.append(
-            ChainJumps(
-                Jumps(at, *(x[at] for x in rows)),
-                Jumps(maybe, *(x[maybe] for x in rows)),
-                float(tolerance[k]),
-            )
-        )
-    return out
+    rows = (jump, purity, sharp, slack, counter, before, after)
+    clear, partial = _per_chain(found, rows), _per_chain(weak, rows)
+    return [ChainJumps(c, w, t) for c, w, t in zip(clear, partial, tolerance.tolist(), strict=True)]
+
+
+def _per_chain(mask: np.ndarray, rows) -> list[Jumps]:
+    """Each chain's Jumps at the steps of (C, S) `mask`, from the (C, S) `rows`: gathered for every chain
+    at once (row by row, as np.nonzero orders them), then sliced per chain, as a chain holds few jumps."""
+    chain_of, steps = np.nonzero(mask)
+    values = [steps, *(x[mask] for x in rows)]
+    bounds = np.searchsorted(chain_of, np.arange(mask.shape[0] + 1)).tolist()
+    return [Jumps(*(x[a:b] for x in values)) for a, b in pairwise(bounds)]
 
 
 def _paces_beside(counter: np.ndarray, at: tuple[np.ndarray, np.ndarray], ramp: int) -> tuple[np.ndarray, np.ndarray]:
@@ -512,9 +513,14 @@ def _paces_beside(counter: np.ndarray, at: tuple[np.ndarray, np.ndarray], ramp: 
     for offsets in (np.arange(-ramp, 0), np.arange(1, ramp + 1)):
         around = cols[:, None] + offsets
         inside = (around >= 0) & (around <= last)
-        values = _median(counter[rows[:, None], np.minimum(np.maximum(around, 0), last)])
+        values = _median(_gather(counter, rows[:, None], np.minimum(np.maximum(around, 0), last)))
         sides.append(np.where(inside.all(axis=1), values, np.nan))
     return sides[0], sides[1]
+
+
+def _gather(x: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """x[rows, cols] for a (C, S) array and broadcasting index arrays: one flat take, about twice as fast."""
+    return x.ravel()[rows * x.shape[1] + cols]
 
 
 def _stands_out(
@@ -540,7 +546,7 @@ def _stands_out(
     around = cols[:, None] + offsets
     around = np.where(around < 0, around + span, np.where(around > last, around - span, around))
     around = np.minimum(np.maximum(around, 0), last)  # np.clip, without its per-call cost
-    local = 1.4826 * _median(reading[rows[:, None], around])
+    local = 1.4826 * _median(_gather(reading, rows[:, None], around))
     burst = local > BURST * noise[rows]
     return ~burst | (np.abs(jump[rows, cols]) > LOCAL_FACTOR * local)
 
@@ -577,18 +583,17 @@ def _grow_ramps(counter: np.ndarray, suspect: np.ndarray, threshold: np.ndarray,
     the nearest steps outside the grown run, exceeds the chain's `threshold`; then every
     step of the ramp is measured against the quiet steps around the whole ramp.
     """
+    flat, limit = counter.ravel(), np.repeat(threshold, suspect.shape[1])  # limit: each step's threshold
     for _ in range(rounds):
-        near = np.zeros_like(suspect)
-        near[:, 1:] |= suspect[:, :-1]
-        near[:, :-1] |= suspect[:, 1:]
-        near &= ~suspect
-        trial = suspect | near
-        rows, before, after = _quiet_neighbours(trial, np.flatnonzero(near))
+        trial = suspect.copy()
+        trial[:, 1:] |= suspect[:, :-1]
+        trial[:, :-1] |= suspect[:, 1:]
+        # The trial run holds the suspect one: what differs are the steps next to it.
+        rows, before, after = _quiet_neighbours(trial, np.flatnonzero(trial ^ suspect))
         if not rows.size:
             return
-        flat = counter.ravel()
         rise = np.abs(Q.wrap(flat[rows] - 0.5 * (flat[before] + flat[after])))
-        grow = rows[rise > threshold[rows // suspect.shape[1]]]
+        grow = rows[rise > limit[rows]]
         if not grow.size:
             return
         suspect.ravel()[grow] = True
@@ -1066,15 +1071,26 @@ def check_settings(settings: RefineSettings) -> None:
         raise ValueError(f"min_confidence must be a number from 0 to 1, not {floor!r}")
 
 
-def _normalized(geometry: ChainGeometry) -> ChainGeometry:
-    validate_geometry(geometry)
-    return ChainGeometry(
-        Q.normalize_vector(np.asarray(geometry.axis, float)),
-        Q.normalize(np.asarray(geometry.child_rest, float)),
-        Q.normalize_vector(np.asarray(geometry.grandchild_dir, float)),
-        tuple(Q.normalize(np.asarray(r, float)) for r in geometry.middle_rest),
-        tuple(Q.normalize(np.asarray(r, float)) for r in geometry.above_rest),
-    )
+def _normalized(geometries: list[ChainGeometry]) -> list[ChainGeometry]:
+    """The geometries with unit vectors and rests: each kind stacked over the chains and normalized
+    in one call (the same values as one chain at a time, without a dozen small calls per chain)."""
+    for geometry in geometries:
+        validate_geometry(geometry)
+    axes = Q.normalize_vector(np.array([g.axis for g in geometries], float).reshape(-1, 3))
+    rests = Q.normalize(np.array([g.child_rest for g in geometries], float).reshape(-1, 4))
+    grandchild = Q.normalize_vector(np.array([g.grandchild_dir for g in geometries], float).reshape(-1, 3))
+    held = [r for g in geometries for r in (*g.middle_rest, *g.above_rest)]
+    bones = iter(Q.normalize(np.array(held, float).reshape(-1, 4)))
+    return [
+        ChainGeometry(
+            axes[k],
+            rests[k],
+            grandchild[k],
+            tuple(next(bones) for _ in g.middle_rest),
+            tuple(next(bones) for _ in g.above_rest),
+        )
+        for k, g in enumerate(geometries)
+    ]
 
 
 @dataclass
@@ -1216,7 +1232,7 @@ def _validated(rotations, chains, geometries) -> tuple[dict[str, np.ndarray], di
         current[bone] = _validate_rotations(bone, current[bone])
     if len({current[b].shape for b in bones}) > 1:
         raise ValueError("every bone must have the same number of samples")
-    geoms = {chain: _normalized(geometries[chain]) for chain in chains}
+    geoms = dict(zip(chains, _normalized([geometries[chain] for chain in chains]), strict=True))
     for chain in chains:
         if len(chain.middle) != len(geoms[chain].middle_rest):
             raise ValueError(
