@@ -466,14 +466,15 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     _remeasure_suspects((counter, common, other), local, suspect)
     jump, common_step, other_step = local
     # The chain's own noise, measured once the jumps no longer spoil their neighbours.
-    noise = 1.4826 * _median(np.abs(jump))
+    size, common_size = np.abs(jump), np.abs(common_step)
+    noise = 1.4826 * _median(size)
     tolerance = np.maximum(tau, NOISE_FACTOR * noise)
-    unusual = 0.5 * np.abs(common_step) + np.maximum(0.0, other_step)
-    purity = np.abs(jump) / (np.abs(jump) + unusual + 1e-12)
-    large = np.abs(jump) > tolerance[:, None]
+    unusual = 0.5 * common_size + np.maximum(0.0, other_step)
+    purity = size / (size + unusual + 1e-12)
+    large = size > tolerance[:, None]
     large[large] = _stands_out(jump, first_reading, np.nonzero(large), window, first_noise)
     # Common twist within the tolerance is noise, not a limb twisting.
-    slack = 0.5 * np.maximum(0.0, np.abs(common_step) - tolerance[:, None])
+    slack = 0.5 * np.maximum(0.0, common_size - tolerance[:, None])
     found = large & (purity > PURITY)
     weak = large & (purity > PARTNER_PURITY) & ~found
     # Only ramps (a jump beside another) are measured against the motion beside them (`_ramps`).
@@ -490,10 +491,11 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
 
 
 def _per_chain(mask: np.ndarray, rows) -> list[Jumps]:
-    """Each chain's Jumps at the steps of (C, S) `mask`, from the (C, S) `rows`: gathered for every chain
-    at once (row by row, as np.nonzero orders them), then sliced per chain, as a chain holds few jumps."""
-    chain_of, steps = np.nonzero(mask)
-    values = [steps, *(x[mask] for x in rows)]
+    """Each chain's Jumps at the steps of (C, S) `mask`, from the (C, S) `rows`: taken for every chain
+    at once (row by row, by flat index), then sliced per chain, as a chain holds few jumps."""
+    at = np.flatnonzero(mask)
+    chain_of, steps = np.divmod(at, mask.shape[1])
+    values = [steps, *(x.ravel()[at] for x in rows)]
     bounds = np.searchsorted(chain_of, np.arange(mask.shape[0] + 1)).tolist()
     return [Jumps(*(x[a:b] for x in values)) for a, b in pairwise(bounds)]
 
@@ -582,21 +584,42 @@ def _grow_ramps(counter: np.ndarray, suspect: np.ndarray, threshold: np.ndarray,
     So a step next to a suspect run joins it while its counter-twist, measured against
     the nearest steps outside the grown run, exceeds the chain's `threshold`; then every
     step of the ramp is measured against the quiet steps around the whole ramp.
+
+    After the first round only a run that grew can grow again: every other run, its steps
+    and the quiet steps around it are as they were, so its steps next to it stay below the
+    threshold (`_in_grown_runs`).
     """
     flat, limit = counter.ravel(), np.repeat(threshold, suspect.shape[1])  # limit: each step's threshold
+    grown = None
     for _ in range(rounds):
         trial = suspect.copy()
         trial[:, 1:] |= suspect[:, :-1]
         trial[:, :-1] |= suspect[:, 1:]
         # The trial run holds the suspect one: what differs are the steps next to it.
-        rows, before, after = _quiet_neighbours(trial, np.flatnonzero(trial ^ suspect))
+        near = np.flatnonzero(trial ^ suspect)
+        if grown is not None:
+            near = _in_grown_runs(trial, near, grown)
+        rows, before, after = _quiet_neighbours(trial, near)
         if not rows.size:
             return
         rise = np.abs(Q.wrap(flat[rows] - 0.5 * (flat[before] + flat[after])))
-        grow = rows[rise > limit[rows]]
-        if not grow.size:
+        grown = rows[rise > limit[rows]]
+        if not grown.size:
             return
-        suspect.ravel()[grow] = True
+        suspect.ravel()[grown] = True
+
+
+def _in_grown_runs(trial: np.ndarray, rows: np.ndarray, grown: np.ndarray) -> np.ndarray:
+    """The flat `rows` that lie in a run of `trial` holding one of the flat steps `grown`.
+
+    Steps of one run have the same count of quiet steps up to them. Runs are read across the
+    chains' ends, so a run ending one chain and one starting the next count as one: that
+    keeps a few rows more, never fewer.
+    """
+    run = np.cumsum(~trial.ravel())
+    held = np.zeros(run[-1] + 1, dtype=bool)
+    held[run[grown]] = True
+    return rows[held[run[rows]]]
 
 
 ANGLES = (True, True, False)
@@ -710,14 +733,17 @@ def _weak_partner(k: int, jumps: ChainJumps, spans, taken, max_len: int) -> int 
     every interval already found, and its size must cancel jump k's as a closing jump's
     would (within max(tolerance, CLOSE_SHARE x |size|)).
     """
-    steps, weak = jumps.clear.steps, jumps.weak
-    step, size = steps[k], jumps.clear.sizes[k]
+    # A chain holds a few jumps: plain lists and floats, no per-call numpy cost.
+    steps, weak_sizes = jumps.clear.steps.tolist(), jumps.weak.sizes.tolist()
+    step, size = steps[k], float(jumps.clear.sizes[k])
     best, best_gap = None, max(jumps.tolerance, CLOSE_SHARE * abs(size))
-    for r in np.flatnonzero((np.abs(weak.steps - step) <= max_len) & ~taken).tolist():
-        lo, hi = sorted((step, weak.steps[r]))
-        if np.any((steps > lo) & (steps < hi)) or any(a <= lo <= b or a <= hi <= b for a, b in spans):
+    for r, (other, used) in enumerate(zip(jumps.weak.steps.tolist(), taken.tolist(), strict=True)):
+        if used or abs(other - step) > max_len:
             continue
-        gap = abs(_wrap_scalar(size + weak.sizes[r]))
+        lo, hi = sorted((step, other))
+        if any(lo < s < hi for s in steps) or any(a <= lo <= b or a <= hi <= b for a, b in spans):
+            continue
+        gap = abs(_wrap_scalar(size + weak_sizes[r]))
         if gap < best_gap:
             best, best_gap = r, gap
     return best
@@ -742,9 +768,9 @@ def _paired_groups(jumps: ChainJumps, max_len: int, floor: float) -> tuple[list[
     """
     clear, weak = jumps.clear, jumps.weak
     groups: list[_Group] = []
-    paired = np.zeros(clear.steps.size, dtype=bool)
+    paired, magnitude = np.zeros(clear.steps.size, dtype=bool), np.abs(clear.sizes)
     for smallest in PAIRING_PASSES:
-        rows = np.flatnonzero(~paired & (np.abs(clear.sizes) >= smallest))
+        rows = np.flatnonzero(~paired & (magnitude >= smallest))
         if rows.size < 2:
             continue
         sizes = clear.sizes[rows]
@@ -753,6 +779,8 @@ def _paired_groups(jumps: ChainJumps, max_len: int, floor: float) -> tuple[list[
                 members = rows[sub.first : sub.last + 1]
                 groups.append(_Group(members, sub.closing))
                 paired[members] = True
+    if not weak.steps.size:  # nothing to split a pair or partner a lone jump with
+        return groups, ~paired
     # Weak steps are appended after the clear ones, so a group lists indices into the
     # joined arrays.
     taken = np.zeros(weak.steps.size, dtype=bool)
