@@ -550,7 +550,7 @@ def _stands_out(
     around = np.minimum(np.maximum(around, 0), last)  # np.clip, without its per-call cost
     local = 1.4826 * _median(_gather(reading, rows[:, None], around))
     burst = local > BURST * noise[rows]
-    return ~burst | (np.abs(jump[rows, cols]) > LOCAL_FACTOR * local)
+    return ~burst | (np.abs(_gather(jump, rows, cols)) > LOCAL_FACTOR * local)
 
 
 def _quiet_neighbours(suspect: np.ndarray, rows: np.ndarray):
@@ -901,12 +901,12 @@ def _ramps(jumps: Jumps, tolerance: float) -> Ramps:
     apart = np.diff(jumps.steps) != 1
     cut = apart | (np.signbit(jumps.sizes[1:]) != np.signbit(jumps.sizes[:-1])) | uneven | too_far
     starts = np.flatnonzero(np.concatenate(([True], cut)))
-    weight = np.abs(jumps.sizes)
     sizes = Q.wrap(np.add.reduceat(jumps.sizes, starts))
-    purity = np.add.reduceat(jumps.purity * weight, starts) / np.maximum(np.add.reduceat(weight, starts), 1e-12)
-    members = np.split(np.arange(jumps.steps.size), starts[1:])
-    sharp = np.logical_or.reduceat(jumps.sharp, starts)
+    purity = np.add.reduceat(jumps.purity * size, starts) / np.maximum(np.add.reduceat(size, starts), 1e-12)
     ends = np.append(starts[1:], jumps.steps.size)
+    index = np.arange(jumps.steps.size)
+    members = [index[a:b] for a, b in zip(starts.tolist(), ends.tolist(), strict=True)]  # np.split's, cheaper
+    sharp = np.logical_or.reduceat(jumps.sharp, starts)
     pace = np.add.reduceat(jumps.pace, starts) / (ends - starts)
     slack = np.add.reduceat(jumps.slack, starts)
     events = Jumps(jumps.steps[starts], sizes, purity, sharp, slack, pace, jumps.before[starts], jumps.after[ends - 1])
