@@ -1179,6 +1179,8 @@ def _refine(track: ChainTrack, limits: Limits, keep=None, jumps: ChainJumps | No
         if jumps is None:
             jumps = _find_jumps(Signals(*kinematic_changes(track.reading, track.composite, track.geometry)), limits)[0]
         offset, intervals = _kinematic_offset(jumps, samples, limits.max_len, limits.min_confidence)
+    if not intervals:  # nothing flagged, so the offset is zero: the rotations come back as they are
+        return ChainResult(track.parent, track.child, offset, [])
     if keep is not None:
         offset, intervals = _kept(offset, intervals, keep)
     new_parent, new_child = add_twist(track.parent, track.child, track.geometry, -offset, carry=track.carry)
