@@ -456,11 +456,11 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     # again below against the nearest steps of the chain that are not suspect.
     other_rise = other - _local_baseline(other)
     local = [Q.wrap(counter - _local_baseline(counter)), Q.wrap(common - _local_baseline(common)), other_rise]
-    suspect = (np.abs(local[0]) > tau) | (np.abs(local[1]) > tau) | (other_rise > tau)
     # Against the median of its neighbours, noise stays noise while a ramp's inside
     # does not stand out: this first reading is what local noise is measured on.
     first_reading = np.abs(local[0])
     sharp = first_reading > tau
+    suspect = sharp | (np.abs(local[1]) > tau) | (other_rise > tau)
     first_noise = 1.4826 * _median(first_reading)
     _grow_ramps(counter, suspect, np.maximum(tau, NOISE_FACTOR * first_noise), limits.ramp)
     _remeasure_suspects((counter, common, other), local, suspect)
