@@ -259,8 +259,9 @@ def kinematic_changes(parent: np.ndarray, child: np.ndarray, geometry: ChainGeom
     w0, x0, y0, z0 = cw[..., :-1], cx[..., :-1], cy[..., :-1], cz[..., :-1]
     w1, x1, y1, z1 = cw[..., 1:], cx[..., 1:], cy[..., 1:], cz[..., 1:]
     uw = w1 * w0 + x1 * x0 + y1 * y0 + z1 * z0
-    ux = -w1 * x0 + x1 * w0 - y1 * z0 + z1 * y0
-    uy = -w1 * y0 + x1 * z0 + y1 * w0 - z1 * x0
+    # ux and uy with their first pair swapped (a + b is b + a exactly): no negated term.
+    ux = x1 * w0 - w1 * x0 - y1 * z0 + z1 * y0
+    uy = x1 * z0 - w1 * y0 + y1 * w0 - z1 * x0
     uz = -w1 * z0 - x1 * y0 + y1 * x0 + z1 * w0
     twist_c = Q.twist_from_parts(uw, ux * bx + uy * by + uz * bz)
 
@@ -1361,8 +1362,8 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
         if batch is not None:
             jumps = _patched_jumps(signals[k], track, np.logical_or.reduce(hit), limits) if hit else batch[k]
         result = _refine(track, limits, None if keep is None else keep.get(chain, []), jumps)
-        changed = result.offset != 0.0
-        if changed.any():
+        changed = result.offset != 0.0 if result.intervals else None  # nothing flagged, nothing changed
+        if changed is not None and changed.any():
             for bone in (chain.parent, chain.child):
                 moved[bone] = moved[bone] | changed if bone in moved else changed
         current[chain.parent] = result.parent
