@@ -20,7 +20,7 @@ import pytest
 
 from tests.core.helpers import twisted_walk_file
 from twist_refiner.core.chains import Chain
-from twist_refiner.pipeline import arguments, cli, files, launch, pool, report
+from twist_refiner.pipeline import arguments, bvh_direct, cli, files, launch, pool, report
 from twist_refiner.pipeline.files import Item
 
 
@@ -394,6 +394,23 @@ def test_a_worker_started_early_does_its_job_or_ends_unused(tmp_path, monkeypatc
     while not _ended(orphan) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert _ended(orphan)
+
+
+def test_workers_started_early_for_more_files_than_the_run_has_end_when_it_starts(tmp_path, monkeypatch):
+    """Two workers started early for a run of one file beside the parent: the one without a share
+    is stopped as the run hands out its shares, not kept waiting until the run ends."""
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    clip = twisted_walk_file(tmp_path / "walk.bvh")
+    items = [Item(str(clip), str(tmp_path / "out" / f"walk{k}.bvh"), "bvh") for k in range(2)]
+    options = parse(str(clip), "--output", str(tmp_path / "out")).options
+    early = launch.Early(cli.worker_command(), launch.run_folder())
+    early.waiting = {n: launch.launch(early.workdir, n, early.command, launch.FROM_STDIN) for n in (1, 2)}
+    spare = early.waiting[2]
+    records = pool.run_parallel(
+        items, options, 2, early.command, lambda i, r: None, own=bvh_direct.process, early=early
+    )
+    assert [r.status for r in records] == ["ok", "ok"]
+    assert spare.poll() is not None and not early.waiting
 
 
 def test_a_run_that_takes_no_worker_stops_the_one_it_started(tmp_path):

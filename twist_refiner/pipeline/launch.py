@@ -79,12 +79,16 @@ class Early:
             proc.wait()
             return None
 
-    def stop(self) -> None:
-        """Stop the workers no run took and remove the run folder (a run that took some removes it too)."""
+    def release(self) -> None:
+        """Stop the workers no run took; the run folder stays, for a run that took some."""
         for proc in self.waiting.values():
             proc.kill()
             proc.wait()
         self.waiting = {}
+
+    def stop(self) -> None:
+        """Stop the workers no run took and remove the run folder (a run that took some removes it too)."""
+        self.release()
         shutil.rmtree(self.workdir, ignore_errors=True)
 
 

@@ -201,6 +201,8 @@ def run_parallel(
                 _start(workdir, len(workers) + n + 1, order, items, options, command, early)
                 for n, order in enumerate(plan)
             ]
+            if early is not None:
+                early.release()  # those started for more files than the run has
             workers += batch
             for index in mine:
                 _look(batch, records, emit, timeout)
