@@ -1362,8 +1362,8 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
         if batch is not None:
             jumps = _patched_jumps(signals[k], track, np.logical_or.reduce(hit), limits) if hit else batch[k]
         result = _refine(track, limits, None if keep is None else keep.get(chain, []), jumps)
-        changed = result.offset != 0.0 if result.intervals else None  # nothing flagged, nothing changed
-        if changed is not None and changed.any():
+        # Nothing flagged, nothing changed: no mask to make.
+        if result.intervals and (changed := result.offset != 0.0).any():
             for bone in (chain.parent, chain.child):
                 moved[bone] = moved[bone] | changed if bone in moved else changed
         current[chain.parent] = result.parent
