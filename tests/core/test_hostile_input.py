@@ -408,6 +408,21 @@ def test_leftover_temp_files_of_dead_runs_are_removed_and_live_ones_kept(tmp_pat
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, other.name])
 
 
+def test_the_temp_file_of_a_killed_writer_not_yet_reaped_is_left_over(tmp_path):
+    """A worker killed mid-write whose parent has not waited for it yet is a zombie: its pid still
+    answers a signal, but it writes nothing more, so its temp file goes."""
+    ended = subprocess.Popen([sys.executable, "-c", "pass"])
+    deadline = time.monotonic() + 30
+    while Path(f"/proc/{ended.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    stale = tmp_path / f"{files.TEMP_TAG}{ended.pid}-abcd.bvh"
+    stale.write_text("")
+    files.remove_temps([files.Item("x.bvh", str(tmp_path / "x.bvh"), "bvh")])
+    ended.wait()
+    assert not stale.exists()
+
+
 def test_a_failed_file_reports_nothing_corrected():
     interval = report.IntervalRecord("LeftArm", "LeftForeArm", 1, 5, 40.0, 0.9, True)
     written = report.FileRecord("a.bvh", "bvh", output="out/a.bvh", status="ok", intervals=[interval])

@@ -173,13 +173,18 @@ def _writer(path: Path) -> int | None:
 
 
 def _running(pid: int) -> bool:
+    """Whether process `pid` still runs: a killed worker that its parent has not reaped yet (a zombie)
+    writes nothing more, so its temp file is left over."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except OSError:  # someone else's process
         return True
-    return True
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):  # no /proc (macOS): the signal's answer
+        return True
 
 
 class FileError(Exception):
