@@ -21,7 +21,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from twist_refiner.core import bvh, engine, experiment, flip_scan  # noqa: E402
+from twist_refiner.core import bvh, engine, experiment, roll_flip  # noqa: E402
 
 PAPER_JOINTS = ("Shoulder", "Arm", "ForeArm", "UpLeg", "Leg")
 THROUGHPUT_PASSES = 7
@@ -192,14 +192,17 @@ def real_data(paths) -> None:
 
 
 def flip_table(checks) -> None:
-    """The roll flips the independent scan finds (`flip_scan`), how many the engine flags and corrects,
-    and each one it does not correct, with its evidence."""
+    """The roll flips the scan of the files' own rotations finds (`flip_scan`), how many the engine flags
+    (by paired jumps, or by its roll-flip pass alone) and corrects, and each one it does not correct, with
+    its evidence."""
     flagged = sum(c.flagged for c in checks)
     corrected = sum(c.corrected for c in checks)
+    paired = sum(c.paired for c in checks)
     print(
-        f"\nEvents found by the independent scan (flip_scan: parent twist >= {flip_scan.FLIP_TWIST:g}° within "
-        f"{flip_scan.FLIP_SECONDS:g} s, the child across the hinge cancelling >= {1 - flip_scan.CANCEL_SHARE:.0%}, "
-        f"hinge bent <= {flip_scan.STRAIGHT:g}°): {len(checks)}, flagged {flagged}, corrected {corrected}"
+        f"\nRoll flips in the files (flip_scan: parent twist >= {roll_flip.FLIP_TWIST:g}° within "
+        f"{roll_flip.FLIP_SECONDS:g} s, the child across the hinge cancelling >= {1 - roll_flip.CANCEL_SHARE:.0%}, "
+        f"hinge bent <= {roll_flip.STRAIGHT:g}°): {len(checks)}, flagged {flagged} ({paired} by paired jumps, "
+        f"{flagged - paired} by the roll-flip pass alone), corrected {corrected}"
     )
     for title, rows in (
         ("not flagged", [c for c in checks if not c.flagged]),

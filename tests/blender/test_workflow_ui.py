@@ -226,6 +226,28 @@ def test_a_range_starting_inside_an_error_says_so(twisted_clip) -> None:
     assert "cut by the frame range's edge" in res.summary
 
 
+def test_a_real_roll_flip_is_listed_for_review_and_its_keys_left_as_they_were(import_bvh, cmu_clip) -> None:
+    """CMU 05_15 as captured: the right upper arm's roll flips by 116° over frames 21-28 and by -45° over
+    257-266, the elbow nearly straight and the hand turned back, each at a pace no paired jumps bound.
+    Refine Twist lists both for review with their size and changes none of the arm's keys."""
+    from twist_refiner import panels
+
+    obj = import_bvh(cmu_clip("05_15"))
+    before = snapshot(obj)
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
+    res = obj.animation_data.action.twist_refiner_results
+    flips = [iv for iv in res.intervals if iv.status == "ROLL_FLIP"]
+    assert [(iv.bone, iv.frame_start, iv.frame_end) for iv in flips] == [("RightArm", 21, 28), ("RightArm", 257, 266)]
+    assert [round(iv.peak) for iv in flips] == [116, -45] and not any(iv.applied for iv in flips)
+    assert all("roll flip" in iv.reason and "left as it is" in iv.reason for iv in flips)
+    assert "2 left for review (roll flip)" in res.summary
+    assert "2 left for review (roll flip)" in panels.status_counts(res.intervals)
+    assert not [iv for iv in res.intervals if iv.bone == "RightArm" and iv.applied], _rows(obj)
+    after = snapshot(obj)
+    arm = [k for k in before if '"RightArm"' in k[0] or '"RightHand"' in k[0]]
+    assert arm and all(np.array_equal(before[k], after[k]) for k in arm)
+
+
 # --- non-destructive: strength, original take, A/B, restore ------------------------------------
 
 

@@ -658,3 +658,36 @@ def test_chains_refined_together_give_what_each_gives_alone_bit_for_bit():
             assert np.array_equal(got, want)
         assert together[chain].intervals == alone.intervals
     assert any(together[chain].intervals for chain in chains)
+
+
+def _straight_elbow(n: int, seed: int, bend: float) -> np.ndarray:
+    """An elbow held at `bend` degrees with 0.5° of solver jitter, bending only (no twist about the axis)."""
+    rng = np.random.default_rng(seed)
+    return Q.from_axis_angle([1.0, 0.0, 0.0], np.radians(bend + 0.5 * rng.normal(size=n)))
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_an_even_roll_flip_across_a_straight_elbow_is_flagged_for_review_and_left_alone(seed):
+    # A solver's roll flip: 110° over 10 frames, riding a counter-rotation of 4° a frame for ten
+    # frames on each side, never turned back. No step stands out from its neighbours, so no jumps
+    # pair; the whole turn, with the hand turned back and the elbow nearly straight, is the sign.
+    parent, _, hand = hinge_limb(4.0, 120.0, seed)
+    n = len(parent)
+    flip = _steady(n, 190, 10, 4.0) + _steady(n, 200, 10, 11.0) + _steady(n, 210, 10, 4.0)
+    straight = _straight_elbow(n, seed, 12.0)
+    bad_p, bad_c = engine.add_twist(parent, hand, HINGE, flip, [straight])
+    result = engine.refine_chain(bad_p, bad_c, HINGE, fps=120.0, middle=[straight])
+    (found,) = result.intervals
+    assert (found.held, found.corrected) == ("roll_flip", False)
+    assert 198 <= found.first <= 203 and 207 <= found.last <= 211 and 100.0 <= found.peak <= 125.0
+    assert 0.75 <= found.confidence <= 1.0  # the share of the turn the hand takes back
+    np.testing.assert_array_equal(result.parent, bad_p)
+    np.testing.assert_array_equal(result.child, bad_c)
+    # Bent 60°, the roll is plain to see and the turn is motion; with the hand turning along, it is too.
+    bent = _straight_elbow(n, seed, 60.0)
+    bad_p, bad_c = engine.add_twist(parent, hand, HINGE, flip, [bent])
+    assert engine.refine_chain(bad_p, bad_c, HINGE, fps=120.0, middle=[bent]).intervals == []
+    along = Q.multiply(parent, Q.from_axis_angle(AXIS, flip))
+    assert engine.refine_chain(along, hand, HINGE, fps=120.0, middle=[straight]).intervals == []
+    # The direct chain has no hinge to read across: the pass is for chains across one.
+    assert not [iv for iv in engine.refine_chain(bad_p, bad_c, GEOMETRY, fps=120.0).intervals if iv.held == "roll_flip"]

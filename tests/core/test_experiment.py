@@ -148,16 +148,36 @@ def test_real_roll_flips_across_the_elbow_are_flagged_and_cleanly_corrected(cmu_
 
 @pytest.mark.cmu
 @pytest.mark.parametrize(("name", "first", "last"), REAL_EVENTS)
-def test_the_independent_scan_finds_the_known_roll_flips(cmu_paths, name, first, last):
-    from twist_refiner.core import flip_scan
+def test_the_scan_of_the_files_finds_the_known_roll_flips(cmu_paths, name, first, last):
+    from twist_refiner.core import flip_scan, roll_flip
 
     clip = event_clip(cmu_paths, name)
     flips = flip_scan.scan(clip, experiment.bvh_skeleton(clip, name).hinges, name)
     hits = [f for f in flips if f.chain.parent == "RightArm" and f.first < last and f.last > first]
     assert len(hits) == 1, flips
     flip = hits[0]
-    assert abs(flip.parent_change) >= 60.0 and flip.bend <= flip_scan.STRAIGHT
-    assert flip_scan.cancels(flip.sum_change, flip.parent_change)
+    assert abs(flip.parent_change) >= 60.0 and flip.bend <= roll_flip.STRAIGHT
+    assert roll_flip.cancels(flip.sum_change, flip.parent_change)
+
+
+@pytest.mark.cmu
+@pytest.mark.parametrize("every", [1, 4])
+def test_every_roll_flip_in_the_clips_is_flagged_by_a_default_run(cmu_paths, every):
+    """Read from the files' own rotations (`flip_scan`), each roll flip across the elbow or knee overlaps
+    an interval of a default run on its chain, at 120 and at 30 fps: paired jumps, or where they miss
+    it, the engine's roll-flip pass on its own reading of the chain, which flags and changes nothing."""
+    from twist_refiner.core import bvh as B
+
+    checks = []
+    for path in cmu_paths:
+        clip = B.read(path)
+        clip = B.BVH(clip.joints, clip.frame_time * every, clip.motion[::every])
+        checks += experiment.check_flips(experiment.bvh_skeleton(clip, path.stem), clip)
+    assert len(checks) >= 40
+    assert [c.flip for c in checks if not c.flagged] == []
+    by_pass = [iv for c in checks for iv in c.intervals if iv.held == "roll_flip"]
+    assert by_pass and not any(iv.corrected for iv in by_pass)
+    assert [c.flip for c in checks if c.corrected and not c.paired] == []
 
 
 @pytest.mark.cmu

@@ -81,3 +81,14 @@ def test_a_120_fps_take_read_at_24_fps_gets_the_rate_that_corrects_it() -> None:
     )
     assert rates == []
     assert "raise Longest Interval" in rate_advice.advice(1, limits, rates)
+
+
+def test_a_roll_flip_is_flagged_for_review_in_the_list_and_the_summary() -> None:
+    flip = outcome.classify(120, "roll_flip", ignored=False, detect_only=False, limits=LIMITS, confidence=0.9)
+    assert flip.status == "roll_flip" and flip.status in outcome.FLAGGED_ONLY
+    assert "roll flip" in flip.reason and "left as it is" in flip.reason
+    assert outcome.classify(120, "roll_flip", ignored=True, detect_only=False, limits=LIMITS).status == "ignored"
+    row = refine_bvh.FrameInterval("RightArm", "RightHand", 121, 129, 110.0, 0.9, False, flip.status, flip.reason)
+    message, largest = refine_bvh.summary_message([row], [Chain("RightArm", "RightHand")], [], 0.5, False)
+    assert message.startswith("Refined 0 intervals") and "1 left for review (roll flip)" in message
+    assert largest == 0.0

@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import quaternion as Q
+from . import roll_flip
 from .chains import Chain
 
 ESTIMATORS = ("kinematic", "paper")
@@ -119,9 +120,10 @@ class RefineSettings:
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
 
 
-HELD = ("unreturned", "low_confidence", "kept")
+HELD = ("unreturned", "low_confidence", "kept", "roll_flip")
 """Why an interval is flagged but not corrected: its offset found no return within the longest
-interval or the clip; its confidence is below the floor; it lies outside the `keep` ranges."""
+interval or the clip; its confidence is below the floor; it lies outside the `keep` ranges; it is
+a roll flip across a nearly straight hinge that no paired jumps cover (`roll_flip`)."""
 
 
 @dataclass(frozen=True)
@@ -1068,6 +1070,8 @@ class Limits:
     """Steps on each side of a jump for its local noise (LOCAL_WINDOW)."""
     ramp: int
     """The most steps an onset or return may ramp over (RAMP)."""
+    flip: int
+    """The most steps a roll flip may span (`roll_flip.FLIP_SECONDS`)."""
 
 
 def _checked_settings(settings: RefineSettings, fps: float) -> Limits:
@@ -1079,7 +1083,13 @@ def _checked_settings(settings: RefineSettings, fps: float) -> Limits:
     window = max(8, int(round(LOCAL_WINDOW * fps)))  # noqa: RUF046
     ramp = max(2, math.ceil(RAMP * fps))
     return Limits(
-        np.radians(settings.threshold) / fps, max_len, settings.estimator, settings.min_confidence, window, ramp
+        np.radians(settings.threshold) / fps,
+        max_len,
+        settings.estimator,
+        settings.min_confidence,
+        window,
+        ramp,
+        roll_flip.longest_steps(fps),
     )
 
 
@@ -1180,12 +1190,33 @@ def _refine(track: ChainTrack, limits: Limits, keep=None, jumps: ChainJumps | No
         if jumps is None:
             jumps = _find_jumps(Signals(*kinematic_changes(track.reading, track.composite, track.geometry)), limits)[0]
         offset, intervals = _kinematic_offset(jumps, samples, limits.max_len, limits.min_confidence)
+        if track.carry is not None:
+            intervals = _with_roll_flips(track, intervals, limits.flip)
     if not intervals:  # nothing flagged, so the offset is zero: the rotations come back as they are
         return ChainResult(track.parent, track.child, offset, [])
     if keep is not None:
         offset, intervals = _kept(offset, intervals, keep)
     new_parent, new_child = add_twist(track.parent, track.child, track.geometry, -offset, carry=track.carry)
     return ChainResult(new_parent, new_child, np.degrees(offset), intervals)
+
+
+def _with_roll_flips(track: ChainTrack, intervals: list[Interval], longest: int) -> list[Interval]:
+    """`intervals` and, flagged for review, each roll flip (`roll_flip`) on this chain across a hinge
+    that none of them overlaps, with the parent's turn as its offset and, as its confidence, the share
+    of the turn the child cancels."""
+    geometry = track.geometry
+
+    def readings(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        child = Q.twist_angle(track.composite[samples], geometry.axis_in_child)
+        return np.degrees(child), np.degrees(Q.rotation_angle(track.carry[samples]))
+
+    parent = np.degrees(Q.twist_angle(track.reading, geometry.axis))
+    flips = [
+        _interval(first + 1, last, math.radians(turn), 1.0 - abs(turn + back) / abs(turn), "roll_flip")
+        for first, last, turn, back in roll_flip.find(parent, readings, longest)
+        if not any(iv.first <= last and iv.last >= first for iv in intervals)
+    ]
+    return sorted(intervals + flips, key=lambda iv: (iv.first, iv.last)) if flips else intervals
 
 
 def refine_chain(

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from . import bvh as bvh_io
-from . import bvh_import, engine, flip_scan, metrics, synthetic
+from . import bvh_import, engine, flip_scan, metrics, roll_flip, synthetic
 from . import quaternion as Q
 from .chain_forms import choose_forms
 from .chains import Chain, detect_chains, with_hinges
@@ -336,11 +336,11 @@ def real_intervals(skel: Skeleton, settings: engine.RefineSettings | None = None
 
 @dataclass(frozen=True)
 class FlipCheck:
-    """What a default run made of a roll flip the independent scan (`flip_scan`) found.
+    """What a default run made of a roll flip the scan of the file's own rotations (`flip_scan`) found.
 
     flagged: an interval on the flip's chain overlaps its frames; corrected: one of those is
     corrected and at least three quarters of the flip is gone (the residual within what the scan
-    allows the twist sum to move, `flip_scan.cancels`). residual: degrees, the parent's twist
+    allows the twist sum to move, `roll_flip.cancels`). residual: degrees, the parent's twist
     change over the flip's frames after refining.
     """
 
@@ -352,6 +352,11 @@ class FlipCheck:
     @property
     def flagged(self) -> bool:
         return bool(self.intervals)
+
+    @property
+    def paired(self) -> bool:
+        """Flagged by paired jumps, not by the roll-flip pass alone."""
+        return any(iv.held != "roll_flip" for iv in self.intervals)
 
 
 def check_flips(skel: Skeleton, clip: bvh_io.BVH, found=None, refined=None) -> list[FlipCheck]:
@@ -372,7 +377,7 @@ def check_flips(skel: Skeleton, clip: bvh_io.BVH, found=None, refined=None) -> l
         )
         twist = flip_scan.twist_series(clip, flip.chain, local)[0]
         residual = float(twist[flip.last] - twist[flip.first])
-        corrected = any(iv.corrected for iv in hits) and flip_scan.cancels(residual, flip.parent_change)
+        corrected = any(iv.corrected for iv in hits) and roll_flip.cancels(residual, flip.parent_change)
         checks.append(FlipCheck(flip, hits, corrected, residual))
     return checks
 

@@ -15,6 +15,7 @@ STATUS_LABELS = {
     "too_long": "Flagged only: too long",
     "range_edge": "Flagged only: at the range's edge",
     "low_confidence": "Flagged only: low confidence",
+    "roll_flip": "Flagged only: roll flip",
     "ignored": "Ignored",
 }
 """Every status an interval can have, with the label the results list shows."""
@@ -26,11 +27,12 @@ STATUS_PHRASES = {
     "too_long": "too long to correct",
     "range_edge": "cut by the frame range's edge",
     "low_confidence": "below Minimum Confidence",
+    "roll_flip": "left for review (roll flip)",
     "ignored": "ignored",
 }
 """The same statuses as counted in a run's summary ("2 too long to correct")."""
 
-FLAGGED_ONLY = ("too_long", "range_edge", "low_confidence")
+FLAGGED_ONLY = ("too_long", "range_edge", "low_confidence", "roll_flip")
 """Statuses of intervals Refine Twist cannot or will not correct, whatever the review says."""
 
 
@@ -110,6 +112,13 @@ def classify(
         return Outcome(
             "low_confidence",
             f"confidence {confidence:.2f} is below Minimum Confidence {limits.min_confidence:.2f}: left as it is",
+        )
+    if held == "roll_flip":
+        return Outcome(
+            "roll_flip",
+            "the upper limb's roll flips within a few frames while the joint below is nearly straight and the limb "
+            "below turns back (a capture solver's roll flip); no jumps pair to bound its offset, so it is left as "
+            "it is: review it and fix it by hand if it is wrong",
         )
     if detect_only:
         return Outcome("to_correct", "Refine Twist will correct it")
