@@ -116,9 +116,9 @@ def classify(
     if held == "roll_flip":
         return Outcome(
             "roll_flip",
-            "the upper limb's roll flips within a few frames while the joint below is nearly straight and the limb "
-            "below turns back (a capture solver's roll flip); no jumps pair to bound its offset, so it is left as "
-            "it is: review it and fix it by hand if it is wrong",
+            "the upper arm's (thigh's) roll flips within a few frames while the elbow (knee) is nearly straight "
+            "and the hand (foot) turns back: a capture solver's roll flip, but no jumps pair to bound its offset, "
+            "so it is left as it is; review it and fix it by hand if it is wrong",
         )
     if detect_only:
         return Outcome("to_correct", "Refine Twist will correct it")
