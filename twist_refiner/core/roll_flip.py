@@ -54,15 +54,9 @@ largest change marks its frames."""
 
 
 class Span(NamedTuple):
-    """One flip: samples first..last (the twist's change lies between them), and the changes over it (degrees)."""
+    """One flip (or a window that may mark one): samples first..last, the twist's change lying between
+    them, and the changes over it (degrees)."""
 
-    first: int
-    last: int
-    parent_change: float
-    child_change: float
-
-
-class _Window(NamedTuple):
     first: int
     last: int
     parent_change: float
@@ -94,7 +88,7 @@ def _candidate_starts(travelled: np.ndarray, longest: int) -> np.ndarray:
     return np.flatnonzero(travelled[reach] - travelled >= FLIP_TWIST - 1e-9)
 
 
-def _windows(level: np.ndarray, starts: np.ndarray, readings: Readings, longest: int) -> list[_Window]:
+def _windows(level: np.ndarray, starts: np.ndarray, readings: Readings, longest: int) -> list[Span]:
     """Every window of 1 to `longest` steps from `starts` that shows the signature, in order."""
     ahead = starts[:, None] + np.arange(longest + 1)
     inside = ahead < level.size
@@ -108,10 +102,10 @@ def _windows(level: np.ndarray, starts: np.ndarray, readings: Readings, longest:
     rows, steps = np.nonzero(hit)
     firsts = starts[rows]
     values = zip(firsts.tolist(), steps.tolist(), d_parent[hit].tolist(), d_child[hit].tolist(), strict=True)
-    return sorted(_Window(s, s + k, p, c) for s, k, p, c in values)
+    return sorted(Span(s, s + k, p, c) for s, k, p, c in values)
 
 
-def _bounded(level: np.ndarray, window: _Window, longest: int) -> bool:
+def _bounded(level: np.ndarray, window: Span, longest: int) -> bool:
     """Whether the parent's twist turns the window's way by at most BOUNDED of it over `longest`
     steps before and after (what lies inside the clip)."""
     first, last = window.first, window.last
@@ -121,9 +115,9 @@ def _bounded(level: np.ndarray, window: _Window, longest: int) -> bool:
     return max(before * np.sign(turn), after * np.sign(turn)) <= BOUNDED * abs(turn)
 
 
-def _grouped(windows: list[_Window]) -> list[list[_Window]]:
+def _grouped(windows: list[Span]) -> list[list[Span]]:
     """Overlapping windows, grouped: one flip each."""
-    groups: list[list[_Window]] = []
+    groups: list[list[Span]] = []
     reach = -1
     for window in windows:
         if groups and window.first < reach:  # they share a step
@@ -151,5 +145,5 @@ def find(parent: np.ndarray, readings: Readings, longest: int) -> list[Span]:
         if group:
             largest = max(abs(w.parent_change) for w in group)
             marks = [w for w in group if abs(w.parent_change) >= SHORTEST * largest]
-            flips.append(Span(*min(marks, key=lambda w: (w.last - w.first, w.first))))
+            flips.append(min(marks, key=lambda w: (w.last - w.first, w.first)))
     return flips
