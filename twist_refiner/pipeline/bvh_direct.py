@@ -9,6 +9,8 @@ for every .bvh; the batch in Blender runs it too unless `--bvh-through-blender` 
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import time
 from pathlib import Path
 
@@ -28,6 +30,31 @@ def process(item: Item, options: Options) -> FileRecord:
     return steps.process(item, options, refine_file)
 
 
+M_TOP_PAD, M_MMAP_THRESHOLD = -2, -3
+"""glibc's mallopt parameters (malloc.h)."""
+
+
+@functools.cache
+def keep_arrays_in_heap() -> None:
+    """Let this process's allocator serve the engine's arrays from its heap, once per process.
+
+    The engine makes and drops many arrays of 0.1-10 MiB per file. glibc maps each one above its
+    mmap threshold anew and unmaps it again, page by page: a Dask nanny's MALLOC_TRIM_THRESHOLD_=65536
+    fixes that threshold at 128 KiB, and a file took 1.75x the CPU it takes in the command's own
+    process (the 98 clips in one worker: 4.2-4.5 s against 2.4 s); even the default, which adapts,
+    leaves the command and the batch 14-18% slower (the 98 clips at `--jobs 1`: 2.06-2.14 s
+    against 1.71-1.75 s, 2.51-2.61 s against 2.15-2.30 s in Blender's Python) at the same peak RSS.
+    With arrays below 32 MiB in the heap and 64 MiB of slack at its top, that work is gone; memory
+    beyond the slack is still given back. Only the BVH path calls it, in the process that refines a
+    .bvh (the command, the batch in Blender, their workers, a cluster's tasks), never an interactive
+    Blender session. No-op where the C
+    library has no mallopt (macOS)."""
+    mallopt = getattr(ctypes.CDLL(None), "mallopt", None)
+    if mallopt is not None:
+        mallopt(M_MMAP_THRESHOLD, 32 << 20)
+        mallopt(M_TOP_PAD, 64 << 20)
+
+
 def read(path: str) -> core_bvh.BVH:
     """The parsed clip; FileError with the reason (the Blender path's messages) when it cannot be read."""
     if Path(path).stat().st_size == 0:
@@ -45,6 +72,7 @@ def refine_file(item: Item, options: Options, record: FileRecord) -> None:
     """Read, refine and (unless detect-only) write one .bvh, timing each step into `record`."""
     if item.format != "bvh":
         raise FileError(NEEDS_BLENDER.format(fmt=f".{item.format}"))
+    keep_arrays_in_heap()
     t0 = time.perf_counter()
     clip = read(item.input)
     record.seconds.import_ = time.perf_counter() - t0

@@ -12,9 +12,7 @@ the exit status are those of a local run, and the outputs are byte for byte the 
 
 from __future__ import annotations
 
-import ctypes
 import dataclasses
-import functools
 import os
 import uuid
 from collections.abc import Callable
@@ -46,28 +44,7 @@ def process_on_worker(item: dict, options: dict) -> dict:
     """The task: one file on a worker, its record as JSON."""
     from . import bvh_direct
 
-    keep_arrays_in_heap()
     return bvh_direct.process(Item(**item), Options.from_json(options)).to_json()
-
-
-M_TOP_PAD, M_MMAP_THRESHOLD = -2, -3
-"""glibc's mallopt parameters (malloc.h)."""
-
-
-@functools.cache
-def keep_arrays_in_heap() -> None:
-    """Let this worker's allocator serve the engine's arrays from its heap, once per process.
-
-    A Dask nanny starts its worker with MALLOC_TRIM_THRESHOLD_=65536, which also fixes glibc's
-    mmap threshold at 128 KiB: every array above that is mapped and unmapped again, page by page,
-    and a file took 1.75x the CPU it takes in the command's own process (the 98 clips in one
-    worker: 4.2-4.5 s against 2.4 s). With arrays below 32 MiB in the heap and 64 MiB of slack at
-    its top, they take 2.2 s so; memory beyond the slack is still given back as the cluster asked.
-    No-op where the C library has no mallopt (macOS)."""
-    mallopt = getattr(ctypes.CDLL(None), "mallopt", None)
-    if mallopt is not None:
-        mallopt(M_MMAP_THRESHOLD, 32 << 20)
-        mallopt(M_TOP_PAD, 64 << 20)
 
 
 def run_on_cluster(client, items: list[Item], options: Options, emit: Callable[[int, FileRecord], None]):
