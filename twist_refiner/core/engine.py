@@ -1200,17 +1200,25 @@ def _refine(track: ChainTrack, limits: Limits, keep=None, jumps: ChainJumps | No
     return ChainResult(new_parent, new_child, np.degrees(offset), intervals)
 
 
+def child_series(track: ChainTrack, samples=slice(None)) -> tuple[np.ndarray, np.ndarray]:
+    """At `samples`: the child's twist about the chain axis, across the middle bones for a chain
+    across a hinge, and the middle bones' bend (zero for a direct chain), radians."""
+    composite = track.composite[samples]
+    twist = Q.twist_angle(composite, track.geometry.axis_in_child)
+    bend = np.zeros(composite.shape[:-1]) if track.carry is None else Q.rotation_angle(track.carry[samples])
+    return twist, bend
+
+
 def _with_roll_flips(track: ChainTrack, intervals: list[Interval], longest: int) -> list[Interval]:
     """`intervals` and, flagged for review, each roll flip (`roll_flip`) on this chain across a hinge
     that none of them overlaps, with the parent's turn as its offset and, as its confidence, the share
     of the turn the child cancels."""
-    geometry = track.geometry
 
     def readings(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        child = Q.twist_angle(track.composite[samples], geometry.axis_in_child)
-        return np.degrees(child), np.degrees(Q.rotation_angle(track.carry[samples]))
+        child, bend = child_series(track, samples)
+        return np.degrees(child), np.degrees(bend)
 
-    parent = np.degrees(Q.twist_angle(track.reading, geometry.axis))
+    parent = np.degrees(Q.twist_angle(track.reading, track.geometry.axis))
     flips = [
         _interval(first + 1, last, math.radians(turn), 1.0 - abs(turn + back) / abs(turn), "roll_flip")
         for first, last, turn, back in roll_flip.find(parent, readings, longest)

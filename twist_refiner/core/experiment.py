@@ -302,8 +302,7 @@ def _twists(skel: Skeleton, chain: Chain, rotations: dict[str, np.ndarray]):
     """(parent twist, child twist across the middle, middle bend), radians per sample."""
     geom = skel.geometries[chain]
     track = engine.chain_track(rotations, chain, geom)
-    bend = np.zeros(skel.samples) if track.carry is None else Q.rotation_angle(track.carry)
-    return Q.twist_angle(track.reading, geom.axis), Q.twist_angle(track.composite, geom.axis_in_child), bend
+    return (Q.twist_angle(track.reading, geom.axis), *engine.child_series(track))
 
 
 def real_intervals(skel: Skeleton, settings: engine.RefineSettings | None = None):

@@ -47,8 +47,7 @@ def keep_arrays_in_heap() -> None:
     With arrays below 32 MiB in the heap and 64 MiB of slack at its top, that work is gone; memory
     beyond the slack is still given back. Only the BVH path calls it, in the process that refines a
     .bvh (the command, the batch in Blender, their workers, a cluster's tasks), never an interactive
-    Blender session. No-op where the C
-    library has no mallopt (macOS)."""
+    Blender session. No-op where the C library has no mallopt (macOS)."""
     mallopt = getattr(ctypes.CDLL(None), "mallopt", None)
     if mallopt is not None:
         mallopt(M_MMAP_THRESHOLD, 32 << 20)
