@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.core.helpers import page_faults_of_large_arrays
 from twist_refiner.core import bvh as B
 from twist_refiner.core import sample
 
@@ -187,26 +188,16 @@ def test_an_unreachable_scheduler_is_a_usage_error(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def _page_faults_of_large_arrays() -> int:
-    """On a worker: the minor page faults of making and dropping 200 arrays of 1 MiB."""
-    import resource
-
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    for _ in range(200):
-        np.ones(1 << 17).sum()
-    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
-
-
 def test_a_worker_serves_the_engines_arrays_from_its_heap(cluster, tmp_path):
     """Under a nanny's MALLOC_TRIM_THRESHOLD_ every array above 128 KiB is mapped anew, 256 page
     faults a MiB, and a file took 1.75x its CPU elsewhere; once a worker has run a file, it is not."""
     with distributed.Client(cluster.address, timeout="10s") as client:
-        fresh = client.run(_page_faults_of_large_arrays)
+        fresh = client.run(page_faults_of_large_arrays)
         assert min(fresh.values()) > 200 * 200, fresh  # the setting this test's workers start with
     status, out, err = finish(
         refine(twisted_folder(tmp_path / "in", count=4), "--output", tmp_path / "out", "--scheduler", cluster.address)
     )
     assert status == 0, out + err
     with distributed.Client(cluster.address, timeout="10s") as client:
-        after = client.run(_page_faults_of_large_arrays)
+        after = client.run(page_faults_of_large_arrays)
     assert min(after.values()) < 2000, after  # each worker that ran a file (one at least)

@@ -72,6 +72,17 @@ def hinge_event_outcome(src: Path, out: Path, record: dict) -> HingeEventOutcome
     )
 
 
+def page_faults_of_large_arrays() -> int:
+    """The minor page faults of making and dropping 200 arrays of 1 MiB in this process: about 256
+    each where the allocator maps them anew, next to none where it serves them from its heap."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(200):
+        np.ones(1 << 17).sum()
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
 def digest(path: Path) -> str:
     """The file's SHA-256: to show that an input was not written."""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()

@@ -359,13 +359,6 @@ def test_the_workers_a_run_asks_for_are_read_from_its_arguments_before_they_are_
         assert launch.asked_workers(argv) == 0, argv
 
 
-def _ended(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
-    except OSError:
-        return True
-
-
 def test_a_worker_started_early_does_its_job_or_ends_unused(tmp_path, monkeypatch):
     """`--jobs 2` starts its worker with the program, before the run has found its files: the run
     hands it its job; one the run does not take, or whose parent is gone, ends with nothing left."""
@@ -391,9 +384,9 @@ def test_a_worker_started_early_does_its_job_or_ends_unused(tmp_path, monkeypatc
     env = {**os.environ, "TMPDIR": str(tmp_path)}
     orphan = int(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env).stdout)
     deadline = time.monotonic() + 30
-    while not _ended(orphan) and time.monotonic() < deadline:
+    while files._running(orphan) and time.monotonic() < deadline:  # gone, or a zombie
         time.sleep(0.05)
-    assert _ended(orphan)
+    assert not files._running(orphan)
 
 
 def test_workers_started_early_for_more_files_than_the_run_has_end_when_it_starts(tmp_path, monkeypatch):
@@ -444,16 +437,10 @@ def _environ_names(proc: Path, folder: Path) -> bool:
 
 
 FAULTS_AFTER_A_FILE = """
-import resource, sys
-import numpy as np
+import sys
 sys.path.insert(0, {repo!r})
+from tests.core.helpers import page_faults_of_large_arrays as faults
 from twist_refiner.pipeline import cli
-
-def faults():
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    for _ in range(200):
-        np.ones(1 << 17).sum()  # 1 MiB made and dropped
-    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
 
 first = faults()
 status = cli.main([{src!r}, "--output", {out!r}])
