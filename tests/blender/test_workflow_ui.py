@@ -248,6 +248,27 @@ def test_a_real_roll_flip_is_listed_for_review_and_its_keys_left_as_they_were(im
     assert arm and all(np.array_equal(before[k], after[k]) for k in arm)
 
 
+def test_a_level_held_across_a_roll_flip_is_listed_for_review_and_the_bent_arm_left_as_it_was(
+    import_bvh, cmu_clip
+) -> None:
+    """CMU 05_06 as captured: the right upper arm's roll flips up at frames 333-346 and down at 530-538.
+    Paired, they would hold 102° across the flip back at 355-365 and across 371-441, where the elbow
+    bends to 135° and the roll is plain to see. Refine Twist lists the pair for review, as a roll flip,
+    and the arm and hand there keep their keys."""
+    obj = import_bvh(cmu_clip("05_06"))
+    before = {bone: bone_quats(obj, bone) for bone in ("RightArm", "RightHand")}
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
+    res = obj.animation_data.action.twist_refiner_results
+    (row,) = [iv for iv in res.intervals if iv.bone == "RightArm" and iv.frame_start <= 400 <= iv.frame_end]
+    assert (row.frame_start, row.frame_end, row.status, row.applied) == (333, 536, "ROLL_FLIP", False), _rows(obj)
+    assert round(row.peak) == 102 and "flips inside it" in row.reason and "left as it is" in row.reason
+    for bone, (frames, quats) in before.items():
+        after_frames, after = bone_quats(obj, bone)
+        bent = (frames >= 371) & (frames <= 441)
+        np.testing.assert_array_equal(after_frames, frames)
+        assert bent.sum() == 71 and np.array_equal(after[bent], quats[bent]), bone
+
+
 # --- non-destructive: strength, original take, A/B, restore ------------------------------------
 
 

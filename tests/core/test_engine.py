@@ -691,3 +691,29 @@ def test_an_even_roll_flip_across_a_straight_elbow_is_flagged_for_review_and_lef
     assert engine.refine_chain(along, hand, HINGE, fps=120.0, middle=[straight]).intervals == []
     # The direct chain has no hinge to read across: the pass is for chains across one.
     assert not [iv for iv in engine.refine_chain(bad_p, bad_c, GEOMETRY, fps=120.0).intervals if iv.held == "roll_flip"]
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_an_interval_holding_its_offset_across_a_roll_flip_is_flagged_and_left_alone(seed):
+    # Two sharp counter-twists 200 frames apart that cancel pair as one level shift. A roll flip
+    # between them (110° over 10 frames, the hand turned back, the elbow straight) is no step of
+    # that level: correcting it would move the 200 frames between and leave the flip as it was.
+    parent, _, hand = hinge_limb(4.0, 120.0, seed)
+    n = len(parent)
+    straight = _straight_elbow(n, seed, 12.0)
+    level = np.zeros(n)
+    level[100:300] = np.radians(60.0)
+    flip = _steady(n, 190, 10, 4.0) + _steady(n, 200, 10, 11.0) + _steady(n, 210, 10, 4.0)
+    bad_p, bad_c = engine.add_twist(parent, hand, HINGE, level + flip, [straight])
+    result = engine.refine_chain(bad_p, bad_c, HINGE, fps=120.0, middle=[straight])
+    (found,) = result.intervals
+    assert (found.first, found.last, found.held, found.corrected) == (100, 299, "across_flip", False)
+    assert abs(found.peak - 60.0) < 3.0
+    np.testing.assert_array_equal(result.parent, bad_p)
+    np.testing.assert_array_equal(result.child, bad_c)
+    # Without the flip the same two counter-twists are one error, corrected.
+    bad_p, bad_c = engine.add_twist(parent, hand, HINGE, level, [straight])
+    result = engine.refine_chain(bad_p, bad_c, HINGE, fps=120.0, middle=[straight])
+    (found,) = result.intervals
+    assert (found.first, found.last, found.corrected) == (100, 299, True)
+    assert np.degrees(Q.angle_between(result.parent, parent)).max() < 1.0

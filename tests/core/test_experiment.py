@@ -147,6 +147,23 @@ def test_real_roll_flips_across_the_elbow_are_flagged_and_cleanly_corrected(cmu_
 
 
 @pytest.mark.cmu
+def test_a_level_paired_across_a_roll_flip_and_a_bent_elbow_is_left_for_review(cmu_paths):
+    # 05_06's right upper arm: the roll flip up at frames 332-345 and the one down at 529-537 pair as
+    # one level of 102°, which holds across the flip back at 354-364 and across frames 380-430, where
+    # the elbow bends to 135° and the upper arm's roll is plain to see.
+    clip = event_clip(cmu_paths, "05_06")
+    skel = experiment.bvh_skeleton(clip, "05_06")
+    chain = next(c for c in skel.automatic if c.parent == "RightArm" and c.form == "hinge")
+    refined, results = engine.refine_chains(skel.rotations, skel.automatic, skel.geometries, fps=skel.fps)
+    (held,) = [iv for iv in results[chain].intervals if iv.first <= 400 <= iv.last]
+    assert (held.first, held.last, held.held, held.corrected) == (332, 535, "across_flip", False)
+    assert abs(held.peak - 102.0) < 1.0
+    bent = slice(370, 440)
+    for bone in ("RightArm", "RightHand"):
+        assert metrics.error_degrees(refined[bone][bent], skel.rotations[bone][bent]).max() < 1e-6
+
+
+@pytest.mark.cmu
 @pytest.mark.parametrize(("name", "first", "last"), REAL_EVENTS)
 def test_the_scan_of_the_files_finds_the_known_roll_flips(cmu_paths, name, first, last):
     from twist_refiner.core import flip_scan, roll_flip

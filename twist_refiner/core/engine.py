@@ -9,6 +9,7 @@ Nothing here knows about Blender or file formats.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -120,10 +121,11 @@ class RefineSettings:
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
 
 
-HELD = ("unreturned", "low_confidence", "kept", "roll_flip")
+HELD = ("unreturned", "low_confidence", "kept", "roll_flip", "across_flip")
 """Why an interval is flagged but not corrected: its offset found no return within the longest
 interval or the clip; its confidence is below the floor; it lies outside the `keep` ranges; it is
-a roll flip across a nearly straight hinge that no paired jumps cover (`roll_flip`)."""
+a roll flip across a nearly straight hinge that no paired jumps cover (`roll_flip`); its offset
+would hold one level across such a flip and leave it standing (`_held_across_flips`)."""
 
 
 @dataclass(frozen=True)
@@ -969,7 +971,74 @@ def _apart(pairing: Pairing, jumps: ChainJumps, weak: Ramps, max_len: int, floor
     return Pairing(Ramps(events, members), groups, unpaired)
 
 
-def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int, floor: float) -> tuple[np.ndarray, list[Interval]]:
+HOLD_SHARE = 0.5
+"""A correction whose own offset takes less than this share of a roll flip it spans holds across it
+(`_held_across_flips`)."""
+
+
+class Correction(NamedTuple):
+    """One interval to be corrected and the offset it removes: levels[k] from sample starts[k] up to starts[k + 1]."""
+
+    interval: Interval
+    levels: list[float]
+    starts: list[int]
+
+
+def _offset_of(corrections: list[Correction], samples: int) -> np.ndarray:
+    """The offsets of the corrections, added (an interval found in a later pairing pass may lie inside another)."""
+    offset = np.zeros(samples)
+    for correction in corrections:
+        for value, first, end in zip(correction.levels, correction.starts[:-1], correction.starts[1:], strict=True):
+            offset[first:end] += value
+    return offset
+
+
+def _left_of(flip: roll_flip.Span, offset: np.ndarray) -> float:
+    """Degrees of the flip's turn left once `offset` is removed from the parent."""
+    return flip.parent_change - math.degrees(offset[flip.last] - offset[flip.first])
+
+
+def _level_at(correction: Correction, sample: int) -> float:
+    """Radians: the correction's offset at `sample`."""
+    k = bisect.bisect_right(correction.starts, sample) - 1
+    return correction.levels[k] if 0 <= k < len(correction.levels) else 0.0
+
+
+def _holds_across(correction: Correction, flip: roll_flip.Span, ramp: int) -> bool:
+    """Whether the correction holds its level across the flip: the flip lies more than `ramp` steps inside
+    its interval (further than its onset or return may ramp) and its own offset takes less than
+    HOLD_SHARE of the flip's turn, give or take a small step inside it."""
+    starts = correction.starts
+    if not (starts[0] + ramp <= flip.first and flip.last + ramp < starts[-1]):
+        return False
+    own = math.degrees(_level_at(correction, flip.last) - _level_at(correction, flip.first))
+    return abs(own) < HOLD_SHARE * abs(flip.parent_change)
+
+
+def _held_across_flips(corrections: list[Correction], flips: list[roll_flip.Span], samples: int, ramp: int):
+    """(offset, corrections made, intervals held): a correction whose offset holds one level across a roll
+    flip that the offsets leave standing is flagged instead ("across_flip").
+
+    A flip inside an error's interval would be an error of its own, paired or flagged on its own; an
+    interval holding its level across one has paired the ends of two different events (a long pairing
+    across a bent elbow, where the roll is plain to see), and correcting it would move the whole span
+    and leave the flip as it was.
+    """
+    offset = _offset_of(corrections, samples)
+    if not flips or not corrections:
+        return offset, corrections, []
+    left = [f for f in flips if not roll_flip.cancels(_left_of(f, offset), f.parent_change)]
+    across = {k for f in left for k, c in enumerate(corrections) if _holds_across(c, f, ramp)}
+    if not across:
+        return offset, corrections, []
+    made = [c for k, c in enumerate(corrections) if k not in across]
+    held = [replace(corrections[k].interval, corrected=False, held="across_flip") for k in sorted(across)]
+    return _offset_of(made, samples), made, held
+
+
+def _kinematic_offset(
+    jumps: ChainJumps, samples: int, limits: Limits, flips: list[roll_flip.Span] = ()
+) -> tuple[np.ndarray, list[Interval]]:
     """Level-shift offsets (radians, (T,)) and intervals from validated, paired counter-twist jumps.
 
     Jumps on consecutive steps with one sign are one event (an onset or return that
@@ -979,11 +1048,12 @@ def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int, floor: floa
     event with no partner among the clear ones may still find one among the weak steps;
     left unpaired (an offset that does not return within `max_len` samples, or before
     the clip ends), it is flagged with its whole size but not corrected, as is an
-    interval whose confidence is below `floor`.
+    interval whose confidence is below the floor or whose offset would hold across one of the
+    chain's roll `flips` (`_held_across_flips`).
     """
-    offset = np.zeros(samples)
     if jumps.clear.steps.size == 0:
-        return offset, []
+        return np.zeros(samples), []
+    max_len, floor = limits.max_len, limits.min_confidence
     clear, weak = _ramps(jumps.clear, jumps.tolerance), _ramps(jumps.weak, jumps.tolerance)
     groups, unpaired = _paired_groups(ChainJumps(clear.events, weak.events, jumps.tolerance), max_len, floor)
     clear, groups, unpaired = _apart(Pairing(clear, groups, unpaired), jumps, weak, max_len, floor)
@@ -994,7 +1064,7 @@ def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int, floor: floa
     event_purity = clear.events.purity.tolist() + weak.events.purity.tolist()
     event_slack = clear.events.slack.tolist() + weak.events.slack.tolist()
 
-    intervals = []
+    intervals, corrections = [], []
     for group in groups:
         rows = np.concatenate([members[r] for r in group.rows.tolist()])
         # A group holds a few jumps: plain floats, no per-call numpy cost.
@@ -1016,9 +1086,9 @@ def _kinematic_offset(jumps: ChainJumps, samples: int, max_len: int, floor: floa
             # Flagged only: the offset as the onset left it, with nothing spread over it.
             intervals.append(_interval(starts[0], starts[-1] - 1, max(raw, key=abs), confidence, "low_confidence"))
             continue
-        for value, first, end in zip(levels, starts[:-1], starts[1:], strict=True):
-            offset[first:end] += value
-        intervals.append(_interval(starts[0], starts[-1] - 1, peak, confidence))
+        corrections.append(Correction(_interval(starts[0], starts[-1] - 1, peak, confidence), levels, starts))
+    offset, made, held = _held_across_flips(corrections, flips, samples, limits.ramp)
+    intervals += [c.interval for c in made] + held
     for k in np.flatnonzero(unpaired).tolist():
         steps = jumps.clear.steps[clear.members[k]]
         size, purity = float(clear.events.sizes[k]), float(clear.events.purity[k])
@@ -1189,9 +1259,9 @@ def _refine(track: ChainTrack, limits: Limits, keep=None, jumps: ChainJumps | No
     else:
         if jumps is None:
             jumps = _find_jumps(Signals(*kinematic_changes(track.reading, track.composite, track.geometry)), limits)[0]
-        offset, intervals = _kinematic_offset(jumps, samples, limits.max_len, limits.min_confidence)
-        if track.carry is not None:
-            intervals = _with_roll_flips(track, intervals, limits.flip)
+        flips = [] if track.carry is None else _roll_flips(track, limits.flip)
+        offset, intervals = _kinematic_offset(jumps, samples, limits, flips)
+        intervals = _with_roll_flips(intervals, flips)
     if not intervals:  # nothing flagged, so the offset is zero: the rotations come back as they are
         return ChainResult(track.parent, track.child, offset, [])
     if keep is not None:
@@ -1209,22 +1279,31 @@ def child_series(track: ChainTrack, samples=slice(None)) -> tuple[np.ndarray, np
     return twist, bend
 
 
-def _with_roll_flips(track: ChainTrack, intervals: list[Interval], longest: int) -> list[Interval]:
-    """`intervals` and, flagged for review, each roll flip (`roll_flip`) on this chain across a hinge
-    that none of them overlaps, with the parent's turn as its offset and, as its confidence, the share
-    of the turn the child cancels."""
+def _roll_flips(track: ChainTrack, longest: int) -> list[roll_flip.Span]:
+    """The roll flips (`roll_flip`) of a chain across a hinge."""
 
     def readings(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         child, bend = child_series(track, samples)
         return np.degrees(child), np.degrees(bend)
 
-    parent = np.degrees(Q.twist_angle(track.reading, track.geometry.axis))
-    flips = [
-        _interval(first + 1, last, math.radians(turn), 1.0 - abs(turn + back) / abs(turn), "roll_flip")
-        for first, last, turn, back in roll_flip.find(parent, readings, longest)
-        if not any(iv.first <= last and iv.last >= first for iv in intervals)
+    return roll_flip.find(np.degrees(Q.twist_angle(track.reading, track.geometry.axis)), readings, longest)
+
+
+def _with_roll_flips(intervals: list[Interval], flips: list[roll_flip.Span]) -> list[Interval]:
+    """`intervals` and, flagged for review, each roll flip none of them overlaps, with the parent's turn
+    as its offset and, as its confidence, the share of the turn the child cancels."""
+    listed = [
+        _interval(
+            f.first + 1,
+            f.last,
+            math.radians(f.parent_change),
+            1.0 - abs(f.parent_change + f.child_change) / abs(f.parent_change),
+            "roll_flip",
+        )
+        for f in flips
+        if not any(iv.first <= f.last and iv.last >= f.first for iv in intervals)
     ]
-    return sorted(intervals + flips, key=lambda iv: (iv.first, iv.last)) if flips else intervals
+    return sorted(intervals + listed, key=lambda iv: (iv.first, iv.last)) if listed else intervals
 
 
 def refine_chain(

@@ -120,6 +120,13 @@ def classify(
             "and the hand (foot) turns back: a capture solver's roll flip, but no jumps pair to bound its offset, "
             "so it is left as it is; review it and fix it by hand if it is wrong",
         )
+    if held == "across_flip":
+        return Outcome(
+            "roll_flip",
+            "the upper arm's (thigh's) roll flips inside it and its offset would hold one level across the flip, "
+            "leaving the flip as it is: its ends are likely two different events, so it is left as it is; "
+            "review it and fix it by hand if it is wrong",
+        )
     if detect_only:
         return Outcome("to_correct", "Refine Twist will correct it")
     return Outcome("corrected", "the offset was removed; the child keeps its global orientation")
