@@ -376,6 +376,13 @@ CLOSE_SHARE = 0.25
 """A jump that brings the offset back to within this share of its level closes the interval."""
 
 
+def _allowance(level: float, tolerance: float) -> float:
+    """Radians: how far from zero a closing jump may leave an offset of `level` (CLOSE_SHARE of it, or
+    the chain's tolerance): the one closing rule of the pairing, the cuts, the weak partners and the
+    confidence."""
+    return max(tolerance, CLOSE_SHARE * abs(level))
+
+
 def _median(x: np.ndarray) -> np.ndarray:
     """np.median along the last axis (the same values), without its per-call cost: the engine
     takes a few medians of every block of chains."""
@@ -662,8 +669,8 @@ def _pair_jumps(steps, sizes, tolerance: float, max_len: int) -> list[Run]:
     """Group jumps into intervals whose offset returns to zero: the best-closing grouping.
 
     A run of consecutive jumps forms an interval when its running sum (the offset) comes
-    back to within max(tolerance, CLOSE_SHARE x the level before the last jump) of zero
-    within `max_len` samples. Runs are chosen by dynamic programming to maximise the
+    back to zero, within the `_allowance` of the level before the last jump, within
+    `max_len` samples. Runs are chosen by dynamic programming to maximise the
     twist explained: a run counts with the sizes of its onset and its return, weighted
     from 1 (exact return) down to 0.5 (at the limit) by how well it closes, and again from
     1 down to 0.5 (at `max_len`) by how long it lasts: the longer the span, the more
@@ -695,7 +702,7 @@ def _pair_jumps(steps, sizes, tolerance: float, max_len: int) -> list[Run]:
                 break
             before = _wrap_scalar(prefix[last] - prefix[a])
             closing = _wrap_scalar(before + level)
-            allowed = max(tolerance, CLOSE_SHARE * abs(before))
+            allowed = _allowance(before, tolerance)
             if abs(closing) >= allowed or abs(before) < tolerance:
                 continue
             ends = abs(size_list[a]) + abs(level)
@@ -725,7 +732,7 @@ def _split_at_returns(run: Run, sizes: np.ndarray, tolerance: float):
     start, level = run.first, 0.0
     for k in range(run.first, run.last + 1):
         previous, level = level, _wrap_scalar(level + sizes[k])
-        returned = abs(level) < max(tolerance, CLOSE_SHARE * abs(previous))
+        returned = abs(level) < _allowance(previous, tolerance)
         if k == run.last or (k > start and k <= run.last - 2 and returned):
             yield Run(start, k, level)
             start, level = k + 1, 0.0
@@ -736,12 +743,12 @@ def _weak_partner(k: int, jumps: ChainJumps, spans, taken, max_len: int) -> int 
 
     It must be within `max_len` samples, with no other jump between them and outside
     every interval already found, and its size must cancel jump k's as a closing jump's
-    would (within max(tolerance, CLOSE_SHARE x |size|)).
+    would (within the `_allowance` of its size).
     """
     # A chain holds a few jumps: plain lists and floats, no per-call numpy cost.
     steps, weak_sizes = jumps.clear.steps.tolist(), jumps.weak.sizes.tolist()
     step, size = steps[k], float(jumps.clear.sizes[k])
-    best, best_gap = None, max(jumps.tolerance, CLOSE_SHARE * abs(size))
+    best, best_gap = None, _allowance(size, jumps.tolerance)
     for r, (other, used) in enumerate(zip(jumps.weak.steps.tolist(), taken.tolist(), strict=True)):
         if used or abs(other - step) > max_len:
             continue
@@ -803,8 +810,8 @@ def _paired_groups(jumps: ChainJumps, max_len: int, floor: float) -> tuple[list[
 
 
 def _closes(onset: float, back: float, tolerance: float) -> bool:
-    """Whether `back` returns `onset` as a closing jump must (within max(tolerance, CLOSE_SHARE x |onset|))."""
-    return abs(_wrap_scalar(onset + back)) < max(tolerance, CLOSE_SHARE * abs(onset))
+    """Whether `back` returns `onset` as a closing jump must (within the `_allowance` of the onset)."""
+    return abs(_wrap_scalar(onset + back)) < _allowance(onset, tolerance)
 
 
 def _split_pairs(groups: list[_Group], paired: np.ndarray, taken: np.ndarray, jumps: ChainJumps, max_len: int, floor):
@@ -1117,7 +1124,7 @@ def _confidence(onset: float, back: float, closing: float, slack: float, peak: f
     alone on the onset's or the return's step moves that reading by half its common twist
     (at 30 fps a step holds four times the motion of one at 120 fps).
     """
-    allowed = max(tolerance, CLOSE_SHARE * abs(peak))
+    allowed = _allowance(peak, tolerance)
     mismatch = max(0.0, abs(closing) - slack)
     return min(onset, back) * max(0.0, 1.0 - (mismatch / allowed) ** 2)
 
