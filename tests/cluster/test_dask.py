@@ -80,13 +80,21 @@ class Cluster:
         return proc
 
     def wait_for_workers(self, n: int) -> None:
+        """Until the scheduler has this cluster's own `n` workers (a worker left from another cluster on a
+        reused port does not count)."""
         deadline = time.monotonic() + START_TIMEOUT
         while time.monotonic() < deadline:
             with contextlib.suppress(OSError, TimeoutError), distributed.Client(self.address, timeout="5s") as client:
                 client.wait_for_workers(n, timeout=max(1.0, deadline - time.monotonic()))
-                return
+                if len(self.own(client)) == n:
+                    return
             time.sleep(0.5)
-        raise TimeoutError(f"the cluster at {self.address} did not get {n} workers in {START_TIMEOUT} s")
+        raise TimeoutError(f"the cluster at {self.address} did not get its {n} workers in {START_TIMEOUT} s")
+
+    def own(self, client) -> set[str]:
+        """The addresses of the scheduler's workers that this cluster started."""
+        pids = {proc.pid for proc in self.workers}
+        return {address for address, pid in client.run(os.getpid).items() if pid in pids}
 
     def stop(self) -> None:
         for proc in reversed(self.procs):
@@ -192,12 +200,13 @@ def test_a_worker_serves_the_engines_arrays_from_its_heap(cluster, tmp_path):
     """Under a nanny's MALLOC_TRIM_THRESHOLD_ every array above 128 KiB is mapped anew, 256 page
     faults a MiB, and a file took 1.75x its CPU elsewhere; once a worker has run a file, it is not."""
     with distributed.Client(cluster.address, timeout="10s") as client:
-        fresh = client.run(page_faults_of_large_arrays)
-        assert min(fresh.values()) > 200 * 200, fresh  # the setting this test's workers start with
+        own = cluster.own(client)
+        fresh = client.run(page_faults_of_large_arrays, workers=sorted(own))
+        assert len(fresh) == 2 and min(fresh.values()) > 200 * 200, fresh  # the setting they start with
     status, out, err = finish(
         refine(twisted_folder(tmp_path / "in", count=4), "--output", tmp_path / "out", "--scheduler", cluster.address)
     )
     assert status == 0, out + err
     with distributed.Client(cluster.address, timeout="10s") as client:
-        after = client.run(page_faults_of_large_arrays)
+        after = client.run(page_faults_of_large_arrays, workers=sorted(own))
     assert min(after.values()) < 2000, after  # each worker that ran a file (one at least)
