@@ -89,7 +89,7 @@ def test_a_roll_flip_is_flagged_for_review_in_the_list_and_the_summary() -> None
     assert "roll flip" in flip.reason and "left as it is" in flip.reason
     assert outcome.classify(120, "roll_flip", ignored=True, detect_only=False, limits=LIMITS).status == "ignored"
     across = outcome.classify(120, "across_flip", ignored=False, detect_only=False, limits=LIMITS, confidence=0.7)
-    assert across.status == "roll_flip" and "holds" not in flip.reason
+    assert across.status == "roll_flip" and across.reason != flip.reason
     assert "roll flips inside it" in across.reason and "left as it is" in across.reason
     row = refine_bvh.FrameInterval("RightArm", "RightHand", 121, 129, 110.0, 0.9, False, flip.status, flip.reason)
     message, largest = refine_bvh.summary_message([row], [Chain("RightArm", "RightHand")], [], 0.5, False)
