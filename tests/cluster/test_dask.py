@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.core.helpers import page_faults_of_large_arrays
+from tests.core.helpers import arrays_mapped_apart
 from twist_refiner.core import bvh as B
 from twist_refiner.core import sample
 
@@ -197,16 +197,18 @@ def test_an_unreachable_scheduler_is_a_usage_error(tmp_path):
 
 
 def test_a_worker_serves_the_engines_arrays_from_its_heap(cluster, tmp_path):
-    """Under a nanny's MALLOC_TRIM_THRESHOLD_ every array above 128 KiB is mapped anew, 256 page
-    faults a MiB, and a file took 1.75x its CPU elsewhere; once a worker has run a file, it is not."""
+    """Under a nanny's MALLOC_TRIM_THRESHOLD_ every array above 128 KiB is mapped anew, page by page,
+    and a file took 1.75x its CPU elsewhere; once a worker has run a file, it is not."""
     with distributed.Client(cluster.address, timeout="10s") as client:
         own = cluster.own(client)
-        fresh = client.run(page_faults_of_large_arrays, workers=sorted(own))
-        assert len(fresh) == 2 and min(fresh.values()) > 200 * 200, fresh  # the setting they start with
+        fresh = client.run(arrays_mapped_apart, workers=sorted(own))
+        if -1 in fresh.values():
+            pytest.skip("this C library has no mallinfo2 (glibc 2.33 or newer) to count its mapped chunks")
+        assert len(fresh) == 2 and min(fresh.values()) >= 24, fresh  # the setting they start with
     status, out, err = finish(
         refine(twisted_folder(tmp_path / "in", count=4), "--output", tmp_path / "out", "--scheduler", cluster.address)
     )
     assert status == 0, out + err
     with distributed.Client(cluster.address, timeout="10s") as client:
-        after = client.run(page_faults_of_large_arrays, workers=sorted(own))
-    assert min(after.values()) < 2000, after  # each worker that ran a file (one at least)
+        after = client.run(arrays_mapped_apart, workers=sorted(own))
+    assert min(after.values()) == 0, after  # each worker that ran a file (one at least)

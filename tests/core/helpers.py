@@ -9,6 +9,7 @@ armatures.
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -72,15 +73,38 @@ def hinge_event_outcome(src: Path, out: Path, record: dict) -> HingeEventOutcome
     )
 
 
-def page_faults_of_large_arrays() -> int:
-    """The minor page faults of making and dropping 200 arrays of 1 MiB in this process: about 256
-    each where the allocator maps them anew, next to none where it serves them from its heap."""
-    import resource
+class _Mallinfo2(ctypes.Structure):
+    _fields_ = [
+        (name, ctypes.c_size_t)
+        for name in (
+            "arena",
+            "ordblks",
+            "smblks",
+            "hblks",
+            "hblkhd",
+            "usmblks",
+            "fsmblks",
+            "uordblks",
+            "fordblks",
+            "keepcost",
+        )
+    ]
 
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    for _ in range(200):
-        np.ones(1 << 17).sum()
-    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+def arrays_mapped_apart() -> int:
+    """Of 32 arrays of 2 MiB alive at once, how many glibc mapped on their own rather than placed in its
+    heap, by its own count of mapped chunks (mallinfo2; page-fault counts read 0 on some machines).
+    Held together, so that a free chunk the process happens to have takes one at most, not all of
+    them in turn. -1 where the C library has no mallinfo2."""
+    mallinfo2 = getattr(ctypes.CDLL(None), "mallinfo2", None)
+    if mallinfo2 is None:
+        return -1
+    mallinfo2.restype = _Mallinfo2
+    before = mallinfo2().hblks
+    arrays = [np.ones(1 << 18) for _ in range(32)]
+    mapped = mallinfo2().hblks - before
+    del arrays
+    return mapped
 
 
 def digest(path: Path) -> str:

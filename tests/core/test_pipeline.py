@@ -436,28 +436,30 @@ def _environ_names(proc: Path, folder: Path) -> bool:
         return False
 
 
-FAULTS_AFTER_A_FILE = """
+MAPPED_AFTER_A_FILE = """
 import sys
 sys.path.insert(0, {repo!r})
-from tests.core.helpers import page_faults_of_large_arrays as faults
+from tests.core.helpers import arrays_mapped_apart as mapped
 from twist_refiner.pipeline import cli
 
-first = faults()
+first = mapped()
 status = cli.main([{src!r}, "--output", {out!r}])
-print(first, faults(), status)
+print(first, mapped(), status)
 """
 
 
 def test_the_bvh_path_serves_the_engines_arrays_from_its_heap(tmp_path):
-    """glibc maps every array above its mmap threshold anew and unmaps it again, page by page (256
-    faults a MiB); with the threshold pinned low, as a Dask nanny pins it, that is every array the
-    engine makes. Once the command has refined a file, its process serves them from the heap: the
-    98 CMU clips at `--jobs 1` take 14-18% less time so (`bvh_direct.keep_arrays_in_heap`)."""
+    """glibc maps every array above its mmap threshold anew and unmaps it again, page by page; with
+    the threshold pinned low, as a Dask nanny pins it, that is every array the engine makes. Once the
+    command has refined a file, its process serves them from the heap: the 98 CMU clips at `--jobs 1`
+    take 14-18% less time so (`bvh_direct.keep_arrays_in_heap`)."""
     src = twisted_walk_file(tmp_path / "walk.bvh")
-    code = FAULTS_AFTER_A_FILE.format(repo=str(REPO), src=str(src), out=str(tmp_path / "out"))
+    code = MAPPED_AFTER_A_FILE.format(repo=str(REPO), src=str(src), out=str(tmp_path / "out"))
     env = {**os.environ, "MALLOC_TRIM_THRESHOLD_": "65536"}
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
     assert done.returncode == 0, done.stderr
     before, after, status = (int(x) for x in done.stdout.split()[-3:])
     assert status == 0 and (tmp_path / "out" / "walk.bvh").exists()
-    assert before > 200 * 200 and after < 2000, (before, after)
+    if before < 0:
+        pytest.skip("this C library has no mallinfo2 (glibc 2.33 or newer) to count its mapped chunks")
+    assert before >= 24 and after == 0, (before, after)
