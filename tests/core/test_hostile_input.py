@@ -390,7 +390,7 @@ def test_an_input_that_links_to_an_output_of_the_run_is_refused(tmp_path):
 def test_temp_names_fit_the_longest_legal_name(tmp_path):
     output = tmp_path / ("n" * 251 + ".bvh")
     with files.temp_output(output) as tmp:
-        assert tmp.parent == output.parent and len(tmp.name) < 40 and tmp.name.startswith(files.TEMP_TAG)
+        assert tmp.parent == output.parent and len(tmp.name) < 48 and tmp.name.startswith(files.TEMP_TAG)
         tmp.write_text("x")
         os.replace(tmp, output)
     assert output.read_text() == "x"
@@ -406,6 +406,25 @@ def test_leftover_temp_files_of_dead_runs_are_removed_and_live_ones_kept(tmp_pat
         path.write_text("")
     files.remove_temps([files.Item("x.bvh", str(tmp_path / "x.bvh"), "bvh")])
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, other.name])
+
+
+def test_a_temp_file_another_host_writes_is_left_alone(tmp_path):
+    """A cluster's workers on other hosts write into the same shared folder: a process id there means
+    nothing here, so only this host's dead writers' files go (names of an earlier release, with no
+    host, count as this host's)."""
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    with files.temp_output(tmp_path / "x.bvh") as tmp:
+        mine = tmp.name.split("-")[2]
+    assert mine == f"{os.getpid()}.{files.HOST_TAG}"
+    ours = tmp_path / f"{files.TEMP_TAG}{dead.pid}.{files.HOST_TAG}-abcd.bvh"
+    theirs = tmp_path / f"{files.TEMP_TAG}{dead.pid}.0badf00d-abcd.bvh"
+    older = tmp_path / f"{files.TEMP_TAG}{dead.pid}-abcd.bvh"
+    for path in (ours, theirs, older):
+        path.write_text("")
+    files.remove_temps([files.Item("x.bvh", str(tmp_path / "x.bvh"), "bvh")])
+    files.remove_temps([files.Item("x.bvh", str(tmp_path / "x.bvh"), "bvh")], [dead.pid])
+    assert [p.name for p in tmp_path.iterdir()] == [theirs.name]
 
 
 def test_the_temp_file_of_a_killed_writer_not_yet_reaped_is_left_over(tmp_path):

@@ -8,8 +8,10 @@ place, so an interrupted or failed run leaves no partial file under its final na
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
+import socket
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -17,9 +19,13 @@ from pathlib import Path
 
 FORMATS = {".bvh": "bvh", ".fbx": "fbx", ".blend": "blend"}
 TEMP_TAG = ".twist-tmp-"
-"""Temp outputs are hidden files `.twist-tmp-PID-XXXXXXXX.EXT` beside the final output: short, so
-the longest legal output name still has a temp name, and tagged with the writer's process id,
-so a later run can tell a dead run's leftovers from a live one's."""
+"""Temp outputs are hidden files `.twist-tmp-PID.HOST-XXXXXXXX.EXT` beside the final output: short,
+so the longest legal output name still has a temp name, and tagged with the writer's process id and
+host (`HOST_TAG`), so a later run can tell a dead run's leftovers from a live one's."""
+
+HOST_TAG = hashlib.blake2s(socket.gethostname().encode(), digest_size=4).hexdigest()
+"""This machine in temp names: a process id means something only on its own host (or container), and
+a cluster's workers on other hosts write into the same shared folders."""
 
 
 @dataclass(frozen=True)
@@ -128,7 +134,7 @@ os.umask(_UMASK)
 
 def temp_path(output: Path) -> Path:
     """A fresh hidden temp file beside `output` (same folder, so the rename is atomic)."""
-    fd, name = tempfile.mkstemp(prefix=f"{TEMP_TAG}{os.getpid()}-", suffix=output.suffix, dir=output.parent)
+    fd, name = tempfile.mkstemp(prefix=f"{TEMP_TAG}{os.getpid()}.{HOST_TAG}-", suffix=output.suffix, dir=output.parent)
     os.close(fd)
     os.chmod(name, 0o666 & ~_UMASK)  # mkstemp makes it private; outputs get the usual mode
     return Path(name)
@@ -155,21 +161,24 @@ def write_json_atomic(path: Path, data: dict) -> None:
 
 
 def remove_temps(items: list[Item], pids: list[int] | None = None) -> None:
-    """Remove temp outputs in the items' output folders: those of `pids` (workers that were
-    killed), or with no pids, those whose writer is no longer running (a killed run's)."""
+    """Remove temp outputs in the items' output folders: those of `pids` (workers of this host that
+    were killed), or with no pids, those whose writer on this host is no longer running (a killed
+    run's). Another host's temp files are left alone: this one cannot tell whether their writer runs."""
     for folder in {Path(it.output).parent for it in items}:
         if not folder.is_dir():
             continue
         for path in folder.glob(f"{TEMP_TAG}*"):
-            pid = _writer(path)
+            pid = _local_writer(path)
             if pid is not None and (pid in pids if pids is not None else not _running(pid)):
                 with contextlib.suppress(OSError):
                     path.unlink()
 
 
-def _writer(path: Path) -> int | None:
-    head = path.name[len(TEMP_TAG) :].split("-", 1)[0]
-    return int(head) if head.isdigit() else None
+def _local_writer(path: Path) -> int | None:
+    """The process id that wrote temp file `path`, if that process is (or was) on this host; a name
+    without a host tag (an earlier release's) counts as this host's."""
+    pid, _, host = path.name[len(TEMP_TAG) :].split("-", 1)[0].partition(".")
+    return int(pid) if pid.isdigit() and host in ("", HOST_TAG) else None
 
 
 def _running(pid: int) -> bool:
