@@ -164,6 +164,26 @@ def test_a_level_paired_across_a_roll_flip_and_a_bent_elbow_is_left_for_review(c
 
 
 @pytest.mark.cmu
+def test_a_flip_beside_jittery_steps_is_a_flip_and_no_level_holds_across_it(cmu_paths):
+    # 05_19's right upper arm rolls 69° over frames 153-160 at a straight elbow, the hand turned back;
+    # the ten steps before it jitter (18° and 23° spikes, each undone), so their sum was read as a drift
+    # and the flip dropped, and the 32° level 142-269 was corrected across it, leaving 11.6° steps. The
+    # frames from the flip to the next interval (229-233) are now left as they are.
+    from twist_refiner.core import flip_scan
+
+    clip = event_clip(cmu_paths, "05_19")
+    skel = experiment.bvh_skeleton(clip, "05_19")
+    flips = [f for f in flip_scan.scan(clip, skel.hinges, "05_19") if f.chain.parent == "RightArm"]
+    assert [(f.first, f.last) for f in flips if 140 <= f.first <= 170] == [(153, 160)]
+    chain = next(c for c in skel.automatic if c.parent == "RightArm" and c.form == "hinge")
+    refined, results = engine.refine_chains(skel.rotations, skel.automatic, skel.geometries, fps=skel.fps)
+    (held,) = [iv for iv in results[chain].intervals if iv.first <= 155 <= iv.last]
+    assert (held.first, held.last, held.held, held.corrected) == (142, 269, "across_flip", False)
+    for bone in ("RightArm", "RightHand"):
+        assert metrics.error_degrees(refined[bone][147:229], skel.rotations[bone][147:229]).max() < 1e-6
+
+
+@pytest.mark.cmu
 @pytest.mark.parametrize(("name", "first", "last"), REAL_EVENTS)
 def test_the_scan_of_the_files_finds_the_known_roll_flips(cmu_paths, name, first, last):
     from twist_refiner.core import flip_scan, roll_flip

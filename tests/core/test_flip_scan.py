@@ -65,3 +65,19 @@ def test_a_flip_spans_at_most_the_longest_run_of_steps():
     assert all(f.last - f.first <= 10 for f in flip_scan.scan(clip, [CHAIN]))
     at_30 = arm_clip(ramp(n, 100, 2, 80.0), np.full(n, 10.0), -ramp(n, 100, 2, 80.0), fps=30.0)
     assert [(f.first, f.last) for f in flip_scan.scan(at_30, [CHAIN])] == [(100, 102)]
+
+
+def test_a_flip_is_told_from_a_drift_by_the_pace_beside_it_not_by_one_sharp_step():
+    """A flip starts and stops within a few frames; a drift goes on. Beside the flip, what counts is the
+    pace of the steps, not their sum: an error's sharp onset nine frames after a flip, the same way,
+    leaves the flip a flip, and a one-frame spike riding on a steady counter-rotation is no flip, though
+    the spike's own way back brings the sum beside it to nothing."""
+    n = 400
+    flip = ramp(n, 100, 3, 80.0)
+    onset = ramp(n, 112, 1, 50.0) - ramp(n, 160, 1, 50.0)
+    drift = 3.0 * np.clip(np.arange(n) - 250, 0, 60)  # 3° a frame over frames 250-310
+    spike = np.where(np.arange(n) == 259, 30.0, 0.0)
+    arm = flip + onset + drift + spike
+    clip = arm_clip(arm, np.full(n, 10.0), -arm)
+    found = [(f.first, f.last) for f in flip_scan.scan(clip, [CHAIN])]
+    assert (100, 103) in found and not [f for f in found if 250 <= f[0] <= 262]

@@ -45,8 +45,8 @@ with the hand held is motion, not a solver's guess."""
 
 BOUNDED = 0.5
 """Over FLIP_SECONDS before a flip and after it, the parent's twist turns the flip's way by at most this
-share of the flip: a flip starts and stops within a few frames. A steady counter-rotation that goes on
-longer is a drift of the roll, not a step of it, and no level shift."""
+share of the flip, at the pace of its median step: a flip starts and stops within a few frames. A steady
+counter-rotation that goes on longer is a drift of the roll, not a step of it, and no level shift."""
 
 SHORTEST = 0.9
 """Of the overlapping windows that show one flip, the shortest turning at least this share of the
@@ -105,14 +105,25 @@ def _windows(level: np.ndarray, starts: np.ndarray, readings: Readings, longest:
     return sorted(Span(s, s + k, p, c) for s, k, p, c in values)
 
 
-def _bounded(level: np.ndarray, window: Span, longest: int) -> bool:
-    """Whether the parent's twist turns the window's way by at most BOUNDED of it over `longest`
-    steps before and after (what lies inside the clip)."""
-    first, last = window.first, window.last
-    turn = window.parent_change
-    before = level[first] - level[max(first - longest, 0)]
-    after = level[min(last + longest, level.size - 1)] - level[last]
-    return max(before * np.sign(turn), after * np.sign(turn)) <= BOUNDED * abs(turn)
+def _bounded(level: np.ndarray, windows: list[Span], longest: int) -> np.ndarray:
+    """Per window, whether the parent's twist turns the window's way by at most BOUNDED of it over
+    `longest` steps before and after (what lies inside the clip), each side at the pace of its median
+    step: a drift moves every step, while one sharp jump beside the flip (an error's onset or a
+    glitch's way back) moves only its own, and neither hides nor fakes a drift."""
+    steps = np.diff(level)
+    firsts, lasts = np.array([w.first for w in windows]), np.array([w.last for w in windows])
+    turns = np.array([w.parent_change for w in windows])
+    drift = np.zeros(len(windows))
+    for at in (firsts[:, None] - longest + np.arange(longest), lasts[:, None] + np.arange(longest)):
+        inside = (at >= 0) & (at < steps.size)
+        values = steps[np.clip(at, 0, steps.size - 1)]
+        pace = np.zeros(len(windows))
+        full = inside.all(axis=1)
+        pace[full] = np.median(values[full], axis=1)
+        for k in np.flatnonzero(~full & inside.any(axis=1)).tolist():  # at the clip's ends: what lies inside
+            pace[k] = np.median(values[k][inside[k]])
+        drift = np.maximum(drift, pace * inside.sum(axis=1) * np.sign(turns))
+    return drift <= BOUNDED * np.abs(turns)
 
 
 def _grouped(windows: list[Span]) -> list[list[Span]]:
@@ -139,9 +150,13 @@ def find(parent: np.ndarray, readings: Readings, longest: int) -> list[Span]:
     if not starts.size:
         return []
     level = np.concatenate(([0.0], np.cumsum(step)))
+    windows = _windows(level, starts, readings, longest)
+    if not windows:
+        return []
+    bounded = {w for w, ok in zip(windows, _bounded(level, windows, longest).tolist(), strict=True) if ok}
     flips = []
-    for group in _grouped(_windows(level, starts, readings, longest)):
-        group = [w for w in group if _bounded(level, w, longest)]
+    for group in _grouped(windows):
+        group = [w for w in group if w in bounded]
         if group:
             largest = max(abs(w.parent_change) for w in group)
             marks = [w for w in group if abs(w.parent_change) >= SHORTEST * largest]
