@@ -269,6 +269,28 @@ def test_a_level_held_across_a_roll_flip_is_listed_for_review_and_the_bent_arm_l
         assert bent.sum() == 71 and np.array_equal(after[bent], quats[bent]), bone
 
 
+def test_a_slight_level_held_for_long_is_listed_for_review_and_the_arm_left_as_it_was(import_bvh, cmu_clip) -> None:
+    """CMU 05_15 as captured: the left upper arm's counter-twist steps by 4.5° at frame 255 and back at
+    489, nearly two seconds apart. A few degrees of natural counter-twist come and go over that long,
+    so Refine Twist lists the pair for review with its size and length, and the arm and hand between
+    keep their keys."""
+    from twist_refiner import panels
+
+    obj = import_bvh(cmu_clip("05_15"))
+    before = {bone: bone_quats(obj, bone) for bone in ("LeftArm", "LeftHand")}
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
+    res = obj.animation_data.action.twist_refiner_results
+    (row,) = [iv for iv in res.intervals if iv.bone == "LeftArm" and iv.frame_start <= 300 <= iv.frame_end]
+    assert (row.frame_start, row.frame_end, row.status, row.applied) == (255, 488, "SLIGHT", False), _rows(obj)
+    assert "offset of 4.5° lasts 234 frames" in row.reason and "left as it is" in row.reason
+    assert "1 left for review (slight and long)" in panels.status_counts(res.intervals)
+    for bone, (frames, quats) in before.items():
+        after_frames, after = bone_quats(obj, bone)
+        between = (frames >= 265) & (frames <= 480)
+        np.testing.assert_array_equal(after_frames, frames)
+        assert between.sum() == 216 and np.array_equal(after[between], quats[between]), bone
+
+
 # --- non-destructive: strength, original take, A/B, restore ------------------------------------
 
 

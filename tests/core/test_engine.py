@@ -717,3 +717,30 @@ def test_an_interval_holding_its_offset_across_a_roll_flip_is_flagged_and_left_a
     (found,) = result.intervals
     assert (found.first, found.last, found.corrected) == (100, 299, True)
     assert np.degrees(Q.angle_between(result.parent, parent)).max() < 1.0
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_a_slight_level_held_over_half_a_second_is_flagged_and_left_alone(seed):
+    # Two sharp counter-twists of 4° that cancel, 120 frames (1 s) apart: over that long a few degrees
+    # of natural counter-twist close an onset that small by chance, so the pair is flagged only. The
+    # same steps 30 frames apart, or 12° ones a second apart, are an error and corrected.
+    parent, child = limb_motion(4.0, 120.0, seed=seed)
+    n = len(parent)
+
+    def refined(first: int, last: int, degrees: float):
+        level = np.zeros(n)
+        level[first : last + 1] = np.radians(degrees)
+        bad_p, bad_c = engine.add_twist(parent, child, GEOMETRY, level)
+        return bad_p, bad_c, engine.refine_chain(bad_p, bad_c, GEOMETRY, fps=120.0)
+
+    bad_p, bad_c, result = refined(100, 219, 4.0)
+    (found,) = [iv for iv in result.intervals if iv.first <= 150 <= iv.last]
+    assert (found.first, found.last, found.held, found.corrected) == (100, 219, "slight", False)
+    assert abs(found.peak - 4.0) < 0.5
+    np.testing.assert_array_equal(result.parent, bad_p)
+    np.testing.assert_array_equal(result.child, bad_c)
+    for first, last, degrees in ((100, 129, 4.0), (100, 219, 12.0)):
+        _, _, result = refined(first, last, degrees)
+        (found,) = [iv for iv in result.intervals if iv.first <= 110 <= iv.last]
+        assert (found.first, found.last, found.corrected) == (first, last, True)
+        assert np.degrees(Q.angle_between(result.parent, parent)).max() < 0.5

@@ -95,3 +95,14 @@ def test_a_roll_flip_is_flagged_for_review_in_the_list_and_the_summary() -> None
     message, largest = refine_bvh.summary_message([row], [Chain("RightArm", "RightHand")], [], 0.5, False)
     assert message.startswith("Refined 0 intervals") and "1 left for review (roll flip)" in message
     assert largest == 0.0
+
+
+def test_a_slight_long_level_is_flagged_for_review_with_its_size_and_length() -> None:
+    slight = outcome.classify(
+        120, "slight", ignored=False, detect_only=False, limits=LIMITS, confidence=0.66, peak=-4.46, frames=234
+    )
+    assert slight.status == "slight" and slight.status in outcome.FLAGGED_ONLY
+    assert "offset of 4.5° lasts 234 frames (9.75 s at 24 fps)" in slight.reason and "left as it is" in slight.reason
+    row = refine_bvh.FrameInterval("LeftArm", "LeftHand", 255, 488, -4.46, 0.66, False, slight.status, slight.reason)
+    message, _ = refine_bvh.summary_message([row], [Chain("LeftArm", "LeftHand")], [], 0.5, False)
+    assert "1 left for review (slight and long)" in message

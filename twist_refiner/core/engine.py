@@ -121,11 +121,12 @@ class RefineSettings:
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
 
 
-HELD = ("unreturned", "low_confidence", "kept", "roll_flip", "across_flip")
+HELD = ("unreturned", "low_confidence", "kept", "roll_flip", "across_flip", "slight")
 """Why an interval is flagged but not corrected: its offset found no return within the longest
 interval or the clip; its confidence is below the floor; it lies outside the `keep` ranges; it is
 a roll flip across a nearly straight hinge that no paired jumps cover (`roll_flip`); its offset
-would hold one level across such a flip and leave it standing (`_held_across_flips`)."""
+would hold one level across such a flip and leave it standing (`_held_across_flips`); its offset
+is slight for how long it lasts (SLIGHT)."""
 
 
 @dataclass(frozen=True)
@@ -978,6 +979,14 @@ def _apart(pairing: Pairing, jumps: ChainJumps, weak: Ramps, max_len: int, floor
     return Pairing(Ramps(events, members), groups, unpaired)
 
 
+SLIGHT = 5.0
+"""Degrees: an interval whose offset stays under this for longer than SLIGHT_SECONDS is flagged, not
+corrected. Over half a second a few degrees of natural counter-twist come and go, and one of them
+closes an onset of that size by chance as well as an error's return would; a wrong correction would
+turn that whole span, a missed one leaves a few degrees."""
+
+SLIGHT_SECONDS = 0.5
+
 HOLD_SHARE = 0.5
 """A correction whose own offset takes less than this share of a roll flip it spans holds across it
 (`_held_across_flips`)."""
@@ -1055,8 +1064,8 @@ def _kinematic_offset(
     event with no partner among the clear ones may still find one among the weak steps;
     left unpaired (an offset that does not return within `max_len` samples, or before
     the clip ends), it is flagged with its whole size but not corrected, as is an
-    interval whose confidence is below the floor or whose offset would hold across one of the
-    chain's roll `flips` (`_held_across_flips`).
+    interval whose confidence is below the floor, whose offset is slight for how long it lasts
+    (SLIGHT) or whose offset would hold across one of the chain's roll `flips` (`_held_across_flips`).
     """
     if jumps.clear.steps.size == 0:
         return np.zeros(samples), []
@@ -1092,6 +1101,9 @@ def _kinematic_offset(
         if confidence < floor:
             # Flagged only: the offset as the onset left it, with nothing spread over it.
             intervals.append(_interval(starts[0], starts[-1] - 1, max(raw, key=abs), confidence, "low_confidence"))
+            continue
+        if abs(peak) < math.radians(SLIGHT) and starts[-1] - starts[0] > limits.slight:
+            intervals.append(_interval(starts[0], starts[-1] - 1, peak, confidence, "slight"))
             continue
         corrections.append(Correction(_interval(starts[0], starts[-1] - 1, peak, confidence), levels, starts))
     offset, made, held = _held_across_flips(corrections, flips, samples, limits.ramp)
@@ -1149,6 +1161,8 @@ class Limits:
     """The most steps an onset or return may ramp over (RAMP)."""
     flip: int
     """The most steps a roll flip may span (`roll_flip.FLIP_SECONDS`)."""
+    slight: int
+    """The most steps an offset under SLIGHT degrees may last and be corrected (SLIGHT_SECONDS)."""
 
 
 def _checked_settings(settings: RefineSettings, fps: float) -> Limits:
@@ -1167,6 +1181,7 @@ def _checked_settings(settings: RefineSettings, fps: float) -> Limits:
         window,
         ramp,
         roll_flip.longest_steps(fps),
+        int(round(SLIGHT_SECONDS * fps)),  # noqa: RUF046
     )
 
 

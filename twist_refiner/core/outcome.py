@@ -16,6 +16,7 @@ STATUS_LABELS = {
     "range_edge": "Flagged only: at the range's edge",
     "low_confidence": "Flagged only: low confidence",
     "roll_flip": "Flagged only: roll flip",
+    "slight": "Flagged only: slight and long",
     "ignored": "Ignored",
 }
 """Every status an interval can have, with the label the results list shows."""
@@ -28,11 +29,12 @@ STATUS_PHRASES = {
     "range_edge": "cut by the frame range's edge",
     "low_confidence": "below Minimum Confidence",
     "roll_flip": "left for review (roll flip)",
+    "slight": "left for review (slight and long)",
     "ignored": "ignored",
 }
 """The same statuses as counted in a run's summary ("2 too long to correct")."""
 
-FLAGGED_ONLY = ("too_long", "range_edge", "low_confidence", "roll_flip")
+FLAGGED_ONLY = ("too_long", "range_edge", "low_confidence", "roll_flip", "slight")
 """Statuses of intervals Refine Twist cannot or will not correct, whatever the review says."""
 
 
@@ -101,9 +103,12 @@ def classify(
     detect_only: bool,
     limits: Limits,
     confidence: float = 1.0,
+    peak: float = 0.0,
+    frames: int = 1,
 ) -> Outcome:
     """The outcome of an engine interval starting at sample `first` once the run is over; `held`
-    is the engine's reason for leaving it uncorrected (`engine.HELD`, or "" when it corrects it)."""
+    is the engine's reason for leaving it uncorrected (`engine.HELD`, or "" when it corrects it);
+    `peak` (degrees) and `frames` are its offset and length, for the reasons that quote them."""
     if ignored or held == "kept":
         return Outcome("ignored", "ignored in the review: left as it is")
     if held == "unreturned":
@@ -126,6 +131,14 @@ def classify(
             "the upper arm's (thigh's) roll flips inside it and its offset would hold one level across the flip, "
             "leaving the flip as it is: its ends are likely two different events, so it is left as it is; "
             "review it and fix it by hand if it is wrong",
+        )
+    if held == "slight":
+        return Outcome(
+            "slight",
+            f"its offset of {abs(peak):.1f}° lasts {frames} frames ({frames / limits.fps:.2f} s at {limits.fps:.4g} "
+            "fps): over that long a few degrees of natural counter-twist come and go, and one closes an onset this "
+            "small by chance as well as an error's return would, so it is left as it is; review it and correct it "
+            "by hand if it is wrong",
         )
     if detect_only:
         return Outcome("to_correct", "Refine Twist will correct it")

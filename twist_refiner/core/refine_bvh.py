@@ -189,6 +189,8 @@ def frame_intervals(
                 detect_only=detect_only,
                 limits=bounds,
                 confidence=iv.confidence,
+                peak=iv.peak,
+                frames=round(float(frames[iv.last])) - round(float(frames[iv.first])) + 1,
             )
             rows.append(
                 FrameInterval(
