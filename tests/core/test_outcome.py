@@ -12,6 +12,13 @@ from twist_refiner.core.chains import Chain
 LIMITS = outcome.Limits(samples=480, max_len=48, seconds=2.0, fps=24.0, range_limited=False)
 
 
+def test_statuses_keep_their_places_so_saved_rows_keep_their_status() -> None:
+    """Blender stores an enum by the item's place: a status added in the middle would turn every saved
+    row after it into the next status when a file made before is opened."""
+    first = ["to_correct", "corrected", "blended", "too_long", "range_edge", "low_confidence", "roll_flip", "ignored"]
+    assert list(outcome.STATUS_LABELS)[: len(first)] == first
+
+
 def test_statuses_have_labels_and_phrases() -> None:
     assert outcome.STATUS_LABELS.keys() == outcome.STATUS_PHRASES.keys()
     assert set(outcome.FLAGGED_ONLY) < outcome.STATUS_LABELS.keys()

@@ -16,10 +16,12 @@ STATUS_LABELS = {
     "range_edge": "Flagged only: at the range's edge",
     "low_confidence": "Flagged only: low confidence",
     "roll_flip": "Flagged only: roll flip",
-    "slight": "Flagged only: slight and long",
     "ignored": "Ignored",
+    "slight": "Flagged only: slight and long",
 }
-"""Every status an interval can have, with the label the results list shows."""
+"""Every status an interval can have, with the label the results list shows. New statuses go last:
+Blender stores a row's status by its place here (`properties.STATUS_ITEMS`), so a saved file keeps
+what its rows were."""
 
 STATUS_PHRASES = {
     "to_correct": "not corrected",
@@ -29,8 +31,8 @@ STATUS_PHRASES = {
     "range_edge": "cut by the frame range's edge",
     "low_confidence": "below Minimum Confidence",
     "roll_flip": "left for review (roll flip)",
-    "slight": "left for review (slight and long)",
     "ignored": "ignored",
+    "slight": "left for review (slight and long)",
 }
 """The same statuses as counted in a run's summary ("2 too long to correct")."""
 
