@@ -256,17 +256,9 @@ def test_a_level_held_across_a_roll_flip_is_listed_for_review_and_the_bent_arm_l
     bends to 135° and the roll is plain to see. Refine Twist lists the pair for review, as a roll flip,
     and the arm and hand there keep their keys."""
     obj = import_bvh(cmu_clip("05_06"))
-    before = {bone: bone_quats(obj, bone) for bone in ("RightArm", "RightHand")}
-    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
-    res = obj.animation_data.action.twist_refiner_results
-    (row,) = [iv for iv in res.intervals if iv.bone == "RightArm" and iv.frame_start <= 400 <= iv.frame_end]
+    row = _refined_row_over(obj, ("RightArm", "RightHand"), 400, kept=(371, 441))
     assert (row.frame_start, row.frame_end, row.status, row.applied) == (333, 536, "ROLL_FLIP", False), _rows(obj)
     assert round(row.peak) == 102 and "flips inside it" in row.reason and "left as it is" in row.reason
-    for bone, (frames, quats) in before.items():
-        after_frames, after = bone_quats(obj, bone)
-        bent = (frames >= 371) & (frames <= 441)
-        np.testing.assert_array_equal(after_frames, frames)
-        assert bent.sum() == 71 and np.array_equal(after[bent], quats[bent]), bone
 
 
 def test_a_slight_level_held_for_long_is_listed_for_review_and_the_arm_left_as_it_was(import_bvh, cmu_clip) -> None:
@@ -277,18 +269,26 @@ def test_a_slight_level_held_for_long_is_listed_for_review_and_the_arm_left_as_i
     from twist_refiner import panels
 
     obj = import_bvh(cmu_clip("05_15"))
-    before = {bone: bone_quats(obj, bone) for bone in ("LeftArm", "LeftHand")}
-    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
-    res = obj.animation_data.action.twist_refiner_results
-    (row,) = [iv for iv in res.intervals if iv.bone == "LeftArm" and iv.frame_start <= 300 <= iv.frame_end]
+    row = _refined_row_over(obj, ("LeftArm", "LeftHand"), 300, kept=(265, 480))
     assert (row.frame_start, row.frame_end, row.status, row.applied) == (255, 488, "SLIGHT", False), _rows(obj)
     assert "offset of 4.5° lasts 234 frames" in row.reason and "left as it is" in row.reason
-    assert "1 left for review (slight and long)" in panels.status_counts(res.intervals)
+    results = obj.animation_data.action.twist_refiner_results
+    assert "1 left for review (slight and long)" in panels.status_counts(results.intervals)
+
+
+def _refined_row_over(obj, bones: tuple[str, str], frame: int, kept: tuple[int, int]):
+    """Refine Twist on `obj`; the one row of the parent bone over `frame`, once the keys of both bones
+    at frames kept[0]..kept[1] are checked to be exactly as they were."""
+    before = {bone: bone_quats(obj, bone) for bone in bones}
+    assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
     for bone, (frames, quats) in before.items():
         after_frames, after = bone_quats(obj, bone)
-        between = (frames >= 265) & (frames <= 480)
+        span = (frames >= kept[0]) & (frames <= kept[1])
         np.testing.assert_array_equal(after_frames, frames)
-        assert between.sum() == 216 and np.array_equal(after[between], quats[between]), bone
+        assert span.sum() == kept[1] - kept[0] + 1 and np.array_equal(after[span], quats[span]), bone
+    res = obj.animation_data.action.twist_refiner_results
+    (row,) = [iv for iv in res.intervals if iv.bone == bones[0] and iv.frame_start <= frame <= iv.frame_end]
+    return row
 
 
 # --- non-destructive: strength, original take, A/B, restore ------------------------------------
