@@ -105,12 +105,12 @@ def _windows(level: np.ndarray, starts: np.ndarray, readings: Readings, longest:
     return sorted(Span(s, s + k, p, c) for s, k, p, c in values)
 
 
-def _bounded(level: np.ndarray, windows: list[Span], longest: int) -> np.ndarray:
+def _bounded(steps: np.ndarray, windows: list[Span], longest: int) -> np.ndarray:
     """Per window, whether the parent's twist turns the window's way by at most BOUNDED of it over
     `longest` steps before and after (what lies inside the clip), each side at the pace of its median
     step: a drift moves every step, while one sharp jump beside the flip (an error's onset or a
-    glitch's way back) moves only its own, and neither hides nor fakes a drift."""
-    steps = np.diff(level)
+    glitch's way back) moves only its own, and neither hides nor fakes a drift. `steps`: the parent's
+    twist steps, degrees."""
     firsts, lasts = np.array([w.first for w in windows]), np.array([w.last for w in windows])
     turns = np.array([w.parent_change for w in windows])
     drift = np.zeros(len(windows))
@@ -153,7 +153,7 @@ def find(parent: np.ndarray, readings: Readings, longest: int) -> list[Span]:
     windows = _windows(level, starts, readings, longest)
     if not windows:
         return []
-    bounded = {w for w, ok in zip(windows, _bounded(level, windows, longest).tolist(), strict=True) if ok}
+    bounded = {w for w, ok in zip(windows, _bounded(step, windows, longest).tolist(), strict=True) if ok}
     flips = []
     for group in _grouped(windows):
         group = [w for w in group if w in bounded]
