@@ -437,6 +437,25 @@ def test_a_two_frame_counter_rotation_at_30_fps_is_found_and_removed(seed):
     assert np.degrees(kept).max() < 1e-6
 
 
+@pytest.mark.parametrize("natural", [-8.0, 8.0])
+def test_an_error_whose_onset_shares_its_step_with_natural_counter_twist_is_paired_and_removed(natural):
+    # At 30 fps one step holds a quarter of a second's motion: a natural counter-twist of 8° on the
+    # step of a 30° error's onset reads the onset as 22° or 38° against a 30° return, too far apart
+    # for the pairing's closing rule or for a confident correction. Two pure jumps that nothing else
+    # explains are still that one error, corrected within a fifth of its size; the natural twist
+    # stays as it was.
+    parent, child = limb_motion(6.0, 30.0, seed=3)
+    clip_p, clip_c = inject(parent, child, [(60, len(parent) - 1, natural)])
+    bad_p, bad_c = inject(clip_p, clip_c, [(60, 75, 30.0)])
+    result = refine(bad_p, bad_c, fps=30.0)
+    assert [(iv.first, iv.last, iv.corrected) for iv in result.intervals] == [(60, 75, True)]
+    inside, outside = slice(60, 76), np.r_[0:60, 76 : len(parent)]
+    assert metrics.error_degrees(result.parent[inside], clip_p[inside]).max() < 0.2 * 30.0
+    assert metrics.error_degrees(result.parent[outside], clip_p[outside]).max() < 1e-6
+    kept = Q.angle_between(child_global(result.parent, result.child), child_global(bad_p, bad_c))
+    assert np.degrees(kept).max() < 1e-6
+
+
 def test_a_small_error_is_paired_across_a_smaller_unreturned_twist_inside_it():
     # An 18° error with a natural 8° counter-twist inside it that never returns: the error's
     # onset and return must pair without the smaller jump, which is left flagged on its own.

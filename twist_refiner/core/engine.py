@@ -376,12 +376,25 @@ few degrees around it, which would otherwise exceed its closing allowance (CLOSE
 CLOSE_SHARE = 0.25
 """A jump that brings the offset back to within this share of its level closes the interval."""
 
+LONE_SHARE = 0.5
+"""Share of the onset by which two pure jumps left alone side by side may miss each other
+(`_lone_pairs`), within LONE_TOLERANCES."""
 
-def _allowance(level: float, tolerance: float) -> float:
-    """Radians: how far from zero a closing jump may leave an offset of `level` (CLOSE_SHARE of it, or
-    the chain's tolerance): the one closing rule of the pairing, the cuts, the weak partners and the
-    confidence."""
-    return max(tolerance, CLOSE_SHARE * abs(level))
+LONE_TOLERANCES = 3.0
+"""Tolerances of the chain a lone pair may miss by at most: the natural counter-twist one step of the
+chain may hold beside an error's onset or return."""
+
+LONE_PURITY = 0.85
+"""Both jumps of a lone pair must be at least this pure (`_lone_pairs`)."""
+
+
+def _allowance(level: float, tolerance: float, lone: bool = False) -> float:
+    """Radians: how far from zero a closing jump may leave an offset of `level`: CLOSE_SHARE of it, or
+    the chain's tolerance, and for a `lone` pair (`_lone_pairs`) up to LONE_SHARE of it within
+    LONE_TOLERANCES tolerances. The one closing rule of the pairing, the cuts, the weak partners, the
+    lone pairs and the confidence."""
+    allowed = max(tolerance, CLOSE_SHARE * abs(level))
+    return max(allowed, min(LONE_SHARE * abs(level), LONE_TOLERANCES * tolerance)) if lone else allowed
 
 
 def _median(x: np.ndarray) -> np.ndarray:
@@ -767,6 +780,8 @@ class _Group(NamedTuple):
 
     rows: np.ndarray
     closing: float
+    lone: bool = False
+    """Two pure events nothing else explains, allowed a wider closing (`_lone_pairs`)."""
 
 
 def _paired_groups(jumps: ChainJumps, max_len: int, floor: float) -> tuple[list[_Group], np.ndarray]:
@@ -810,9 +825,9 @@ def _paired_groups(jumps: ChainJumps, max_len: int, floor: float) -> tuple[list[
     return groups, ~paired
 
 
-def _closes(onset: float, back: float, tolerance: float) -> bool:
+def _closes(onset: float, back: float, tolerance: float, lone: bool = False) -> bool:
     """Whether `back` returns `onset` as a closing jump must (within the `_allowance` of the onset)."""
-    return abs(_wrap_scalar(onset + back)) < _allowance(onset, tolerance)
+    return abs(_wrap_scalar(onset + back)) < _allowance(onset, tolerance, lone)
 
 
 def _split_pairs(groups: list[_Group], paired: np.ndarray, taken: np.ndarray, jumps: ChainJumps, max_len: int, floor):
@@ -979,6 +994,42 @@ def _apart(pairing: Pairing, jumps: ChainJumps, weak: Ramps, max_len: int, floor
     return Pairing(Ramps(events, members), groups, unpaired)
 
 
+def _lone_pairs(pairing: Pairing, weak: Ramps, tolerance: float, max_len: int) -> Pairing:
+    """The pairing with each two neighbouring pure events of opposite sign that nothing else explains
+    given a lone pair's wider closing `_allowance`: paired if the pairing left them alone, and if
+    already paired, their confidence weighed against it.
+
+    Both must be pure (LONE_PURITY), with no clear event between them and no other interval over
+    either: one error's onset and its return, one of them read with the natural counter-twist of its
+    own step beside it (at 30 fps a step holds four times the motion of one at 120 fps). The pairing,
+    which weighs every jump against every other, keeps to CLOSE_SHARE.
+    """
+    events, lone = pairing.clear.events, pairing.unpaired.copy()
+    steps, sizes, purity = events.steps.tolist(), events.sizes.tolist(), events.purity.tolist()
+    every = steps + weak.events.steps.tolist()
+    spans = [(every[g.rows[0]], every[g.rows[-1]]) for g in pairing.groups]
+
+    def alone(a: int, own: int | None = None) -> bool:
+        """Whether events a and a + 1 are pure and lie under no interval but group `own`."""
+        if min(purity[a], purity[a + 1]) < LONE_PURITY:
+            return False
+        ends = (steps[a], steps[a + 1])
+        return not any(g != own and (lo <= ends[0] <= hi or lo <= ends[1] <= hi) for g, (lo, hi) in enumerate(spans))
+
+    groups = []
+    for g, group in enumerate(pairing.groups):
+        a, b = group.rows.tolist() if group.rows.size == 2 else (-1, -1)
+        groups.append(group._replace(lone=True) if b == a + 1 < len(steps) and alone(a, g) else group)
+    for a in np.flatnonzero(lone[:-1] & lone[1:]).tolist():
+        b = a + 1
+        if not lone[a] or steps[b] - steps[a] > max_len or sizes[a] * sizes[b] >= 0 or not alone(a):
+            continue
+        if _closes(sizes[a], sizes[b], tolerance, lone=True):
+            groups.append(_Group(np.array([a, b]), _wrap_scalar(sizes[a] + sizes[b]), lone=True))
+            lone[a] = lone[b] = False
+    return Pairing(pairing.clear, groups, lone)
+
+
 SLIGHT = 5.0
 """Degrees: an interval whose offset stays under this for longer than SLIGHT_SECONDS is flagged, not
 corrected. Over half a second a few degrees of natural counter-twist come and go, and one of them
@@ -1072,7 +1123,8 @@ def _kinematic_offset(
     max_len, floor = limits.max_len, limits.min_confidence
     clear, weak = _ramps(jumps.clear, jumps.tolerance), _ramps(jumps.weak, jumps.tolerance)
     groups, unpaired = _paired_groups(ChainJumps(clear.events, weak.events, jumps.tolerance), max_len, floor)
-    clear, groups, unpaired = _apart(Pairing(clear, groups, unpaired), jumps, weak, max_len, floor)
+    pairing = _apart(Pairing(clear, groups, unpaired), jumps, weak, max_len, floor)
+    clear, groups, unpaired = _lone_pairs(pairing, weak, jumps.tolerance, max_len)
     # Events index the clear ramps then the weak ones; members index the joined jump lists.
     every = Jumps(*(np.concatenate(pair) for pair in zip(jumps.clear, jumps.weak, strict=True)))
     members = clear.members + [m + jumps.clear.steps.size for m in weak.members]
@@ -1095,7 +1147,8 @@ def _kinematic_offset(
         onset, back = int(group.rows[0]), int(group.rows[-1])
         peak = max(levels, key=abs)
         slack = event_slack[onset] + event_slack[back]
-        confidence = _confidence(event_purity[onset], event_purity[back], group.closing, slack, peak, jumps.tolerance)
+        purity = (event_purity[onset], event_purity[back])
+        confidence = _confidence(*purity, group.closing, slack, peak, jumps.tolerance, group.lone)
         if len(group.rows) == 2 and _swings(*(every.steps[members[r]] for r in group.rows.tolist())):
             confidence = 0.0
         if confidence < floor:
@@ -1126,7 +1179,9 @@ def _swings(onset: np.ndarray, back: np.ndarray) -> bool:
     return (onset.size > 1 or back.size > 1) and int(back[0]) == int(onset[-1]) + 1
 
 
-def _confidence(onset: float, back: float, closing: float, slack: float, peak: float, tolerance: float) -> float:
+def _confidence(
+    onset: float, back: float, closing: float, slack: float, peak: float, tolerance: float, lone: bool = False
+) -> float:
     """0-1: how sure an interval is an error, from the evidence on both sides of it.
 
     Both its onset and its return must be counter-twist (their purity: the weaker one
@@ -1136,7 +1191,7 @@ def _confidence(onset: float, back: float, closing: float, slack: float, peak: f
     alone on the onset's or the return's step moves that reading by half its common twist
     (at 30 fps a step holds four times the motion of one at 120 fps).
     """
-    allowed = _allowance(peak, tolerance)
+    allowed = _allowance(peak, tolerance, lone)
     mismatch = max(0.0, abs(closing) - slack)
     return min(onset, back) * max(0.0, 1.0 - (mismatch / allowed) ** 2)
 
