@@ -276,6 +276,23 @@ def test_a_slight_level_held_for_long_is_listed_for_review_and_the_arm_left_as_i
     assert "1 left for review (slight and long)" in panels.status_counts(results.intervals)
 
 
+def test_a_long_offset_the_twist_inside_outdoes_is_listed_for_review_and_the_arm_left_as_it_was(
+    import_bvh, cmu_clip
+) -> None:
+    """CMU 05_04 as captured: the right upper arm's counter-twist steps by -72° at frame 613 and back at
+    810. In between the elbow bends to 85° and straightens twice and the forearm turns with it, the
+    counter-twist moving by more than those 72°: no level holds between the two ends. Refine Twist lists
+    the pair for review with its size and length, and the arm and hand between keep their keys."""
+    from twist_refiner import panels
+
+    obj = import_bvh(cmu_clip("05_04"))
+    row = _refined_row_over(obj, ("RightArm", "RightHand"), 700, kept=(640, 800))
+    assert (row.frame_start, row.frame_end, row.status, row.applied) == (613, 810, "WANDERING", False), _rows(obj)
+    assert "lasts 198 frames" in row.reason and "offset of 72.3°" in row.reason and "left as it is" in row.reason
+    results = obj.animation_data.action.twist_refiner_results
+    assert "1 left for review (level not held)" in panels.status_counts(results.intervals)
+
+
 def _refined_row_over(obj, bones: tuple[str, str], frame: int, kept: tuple[int, int]):
     """Refine Twist on `obj`; the one row of the parent bone over `frame`, once the keys of both bones
     at frames kept[0]..kept[1] are checked to be exactly as they were."""

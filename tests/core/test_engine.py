@@ -738,6 +738,35 @@ def test_an_interval_holding_its_offset_across_a_roll_flip_is_flagged_and_left_a
     assert np.degrees(Q.angle_between(result.parent, parent)).max() < 1.0
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_a_long_offset_smaller_than_the_twist_inside_it_is_flagged_and_left_alone(seed):
+    # Two sharp 10° counter-twists that cancel 1.25 s apart, with a slow natural counter-twist of 30°
+    # out and back between them (a forearm turning with the elbow bent): no level holds between the
+    # ends, so the pair is flagged only. A 40° pair over the same span holds its level above what the
+    # twist inside does, and a 10° pair over 0.8 s is too short to judge so: both are corrected.
+    parent, child = limb_motion(5.0, 120.0, seed=seed)
+    n = len(parent)
+    natural = np.zeros(n)
+    natural[230:330] = np.radians(30.0) * np.sin(np.linspace(0.0, np.pi, 100)) ** 2
+    clip_p, clip_c = engine.add_twist(parent, child, GEOMETRY, natural)
+
+    def refined(first: int, last: int, degrees: float):
+        bad_p, bad_c = inject(clip_p, clip_c, [(first, last, degrees)])
+        return bad_p, bad_c, refine(bad_p, bad_c)
+
+    bad_p, bad_c, result = refined(200, 349, 10.0)
+    (found,) = [iv for iv in result.intervals if iv.first <= 280 <= iv.last]
+    assert (found.first, found.last, found.held, found.corrected) == (200, 349, "wandering", False)
+    assert abs(found.peak - 10.0) < 1.0
+    np.testing.assert_array_equal(result.parent, bad_p)
+    np.testing.assert_array_equal(result.child, bad_c)
+    for first, last, degrees in ((200, 349, 40.0), (230, 329, 10.0)):
+        _, _, result = refined(first, last, degrees)
+        (found,) = [iv for iv in result.intervals if iv.first <= 280 <= iv.last]
+        assert (found.first, found.last, found.corrected) == (first, last, True)
+        assert metrics.error_degrees(result.parent, clip_p).max() < 0.5
+
+
 @pytest.mark.parametrize("seed", [0, 3])
 def test_a_slight_level_held_over_half_a_second_is_flagged_and_left_alone(seed):
     # Two sharp counter-twists of 4° that cancel, 120 frames (1 s) apart: over that long a few degrees

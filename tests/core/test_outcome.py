@@ -16,6 +16,7 @@ def test_statuses_keep_their_places_so_saved_rows_keep_their_status() -> None:
     """Blender stores an enum by the item's place: a status added in the middle would turn every saved
     row after it into the next status when a file made before is opened."""
     first = ["to_correct", "corrected", "blended", "too_long", "range_edge", "low_confidence", "roll_flip", "ignored"]
+    first.append("slight")
     assert list(outcome.STATUS_LABELS)[: len(first)] == first
 
 
@@ -113,3 +114,17 @@ def test_a_slight_long_level_is_flagged_for_review_with_its_size_and_length() ->
     row = refine_bvh.FrameInterval("LeftArm", "LeftHand", 255, 488, -4.46, 0.66, False, slight.status, slight.reason)
     message, _ = refine_bvh.summary_message([row], [Chain("LeftArm", "LeftHand")], [], 0.5, False)
     assert "1 left for review (slight and long)" in message
+
+
+def test_a_level_not_held_is_flagged_for_review_with_its_size_and_length() -> None:
+    wandering = outcome.classify(
+        612, "wandering", ignored=False, detect_only=False, limits=LIMITS, confidence=0.68, peak=-72.3, frames=198
+    )
+    assert wandering.status == "wandering" and wandering.status in outcome.FLAGGED_ONLY
+    assert "lasts 198 frames (8.25 s at 24 fps)" in wandering.reason and "offset of 72.3°" in wandering.reason
+    assert "left as it is" in wandering.reason
+    row = refine_bvh.FrameInterval(
+        "RightArm", "RightHand", 613, 810, -72.3, 0.68, False, wandering.status, wandering.reason
+    )
+    message, largest = refine_bvh.summary_message([row], [Chain("RightArm", "RightHand")], [], 0.5, False)
+    assert "1 left for review (level not held)" in message and largest == 0.0

@@ -121,12 +121,13 @@ class RefineSettings:
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
 
 
-HELD = ("unreturned", "low_confidence", "kept", "roll_flip", "across_flip", "slight")
+HELD = ("unreturned", "low_confidence", "kept", "roll_flip", "across_flip", "slight", "wandering")
 """Why an interval is flagged but not corrected: its offset found no return within the longest
 interval or the clip; its confidence is below the floor; it lies outside the `keep` ranges; it is
 a roll flip across a nearly straight hinge that no paired jumps cover (`roll_flip`); its offset
 would hold one level across such a flip and leave it standing (`_held_across_flips`); its offset
-is slight for how long it lasts (SLIGHT)."""
+is slight for how long it lasts (SLIGHT); the twist inside it moves further than its offset over
+more than WANDER_SECONDS (`_wandering`)."""
 
 
 @dataclass(frozen=True)
@@ -1038,6 +1039,10 @@ turn that whole span, a missed one leaves a few degrees."""
 
 SLIGHT_SECONDS = 0.5
 
+WANDER_SECONDS = 1.0
+"""Seconds: a correction longer than this is flagged instead where the counter-twist inside it, once
+corrected, moves over a wider range than its offset (`_wandering`)."""
+
 HOLD_SHARE = 0.5
 """A correction whose own offset takes less than this share of a roll flip it spans holds across it
 (`_held_across_flips`)."""
@@ -1082,6 +1087,33 @@ def _holds_across(correction: Correction, flip: roll_flip.Span, ramp: int) -> bo
     return abs(own) < HOLD_SHARE * abs(flip.parent_change)
 
 
+def _wandering(corrections: list[Correction], signals: Signals, longest: int):
+    """(corrections kept, intervals held): a correction that lasts more than `longest` steps is flagged
+    instead ("wandering") where the chain's counter-twist inside it, every correction removed, moves
+    over a wider range than the correction's own offset.
+
+    An error holds one level between its onset and its return. Over a second or more, natural
+    counter-twist comes and goes (a forearm turning with the elbow bent), and the ends of two
+    different motions pair as well as one error's: an offset smaller than what the twist does inside
+    it is no level held, and correcting it would turn the whole span. A limb twisting alone moves the
+    counter-twist reading by half its common twist, which is no counter-twist: each step's reading
+    counts only beyond that.
+    """
+    long = [k for k, c in enumerate(corrections) if c.starts[-1] - c.starts[0] > longest]
+    if not long:
+        return corrections, []
+    counter = signals.counter
+    own = np.sign(counter) * np.maximum(0.0, np.abs(counter) - 0.5 * np.abs(signals.common))
+    level = np.concatenate(([0.0], np.cumsum(own))) - _offset_of(corrections, counter.size + 1)
+    held = set()
+    for k in long:
+        inside = level[corrections[k].starts[0] : corrections[k].starts[-1]]
+        if math.radians(abs(corrections[k].interval.peak)) < float(inside.max() - inside.min()):
+            held.add(k)
+    kept = [c for k, c in enumerate(corrections) if k not in held]
+    return kept, [replace(corrections[k].interval, corrected=False, held="wandering") for k in sorted(held)]
+
+
 def _held_across_flips(corrections: list[Correction], flips: list[roll_flip.Span], samples: int, ramp: int):
     """(offset, corrections made, intervals held): a correction whose offset holds one level across a roll
     flip that the offsets leave standing is flagged instead ("across_flip").
@@ -1104,7 +1136,7 @@ def _held_across_flips(corrections: list[Correction], flips: list[roll_flip.Span
 
 
 def _kinematic_offset(
-    jumps: ChainJumps, samples: int, limits: Limits, flips: list[roll_flip.Span] = ()
+    jumps: ChainJumps, signals: Signals, limits: Limits, flips: list[roll_flip.Span] = ()
 ) -> tuple[np.ndarray, list[Interval]]:
     """Level-shift offsets (radians, (T,)) and intervals from validated, paired counter-twist jumps.
 
@@ -1116,8 +1148,10 @@ def _kinematic_offset(
     left unpaired (an offset that does not return within `max_len` samples, or before
     the clip ends), it is flagged with its whole size but not corrected, as is an
     interval whose confidence is below the floor, whose offset is slight for how long it lasts
-    (SLIGHT) or whose offset would hold across one of the chain's roll `flips` (`_held_across_flips`).
+    (SLIGHT), smaller than the counter-twist's moves inside it (from the chain's `signals`, see
+    `_wandering`), or would hold across one of the chain's roll `flips` (`_held_across_flips`).
     """
+    samples = signals.counter.size + 1
     if jumps.clear.steps.size == 0:
         return np.zeros(samples), []
     max_len, floor = limits.max_len, limits.min_confidence
@@ -1160,7 +1194,10 @@ def _kinematic_offset(
             continue
         corrections.append(Correction(_interval(starts[0], starts[-1] - 1, peak, confidence), levels, starts))
     offset, made, held = _held_across_flips(corrections, flips, samples, limits.ramp)
-    intervals += [c.interval for c in made] + held
+    made, wandering = _wandering(made, signals, limits.wander)
+    if wandering:
+        offset = _offset_of(made, samples)
+    intervals += [c.interval for c in made] + held + wandering
     for k in np.flatnonzero(unpaired).tolist():
         steps = jumps.clear.steps[clear.members[k]]
         size, purity = float(clear.events.sizes[k]), float(clear.events.purity[k])
@@ -1218,6 +1255,8 @@ class Limits:
     """The most steps a roll flip may span (`roll_flip.FLIP_SECONDS`)."""
     slight: int
     """The most steps an offset under SLIGHT degrees may last and be corrected (SLIGHT_SECONDS)."""
+    wander: int
+    """The most steps a correction may last whatever the twist inside it does (WANDER_SECONDS)."""
 
 
 def _checked_settings(settings: RefineSettings, fps: float) -> Limits:
@@ -1237,6 +1276,7 @@ def _checked_settings(settings: RefineSettings, fps: float) -> Limits:
         ramp,
         roll_flip.longest_steps(fps),
         int(round(SLIGHT_SECONDS * fps)),  # noqa: RUF046
+        int(round(WANDER_SECONDS * fps)),  # noqa: RUF046
     )
 
 
@@ -1326,18 +1366,21 @@ def _kept(offset: np.ndarray, intervals: list[Interval], keep) -> tuple[np.ndarr
     return np.where(mask, offset, 0.0), intervals
 
 
-def _refine(track: ChainTrack, limits: Limits, keep=None, jumps: ChainJumps | None = None) -> ChainResult:
-    """refine_chain on validated input; `jumps` are this chain's precomputed `_find_jumps`, if any."""
+def _refine(
+    track: ChainTrack, limits: Limits, keep=None, found: tuple[Signals, ChainJumps] | None = None
+) -> ChainResult:
+    """refine_chain on validated input; `found` are this chain's precomputed signals and `_find_jumps`, if any."""
     samples = track.parent.shape[0]
     if samples < 3:
         return ChainResult(track.parent, track.child, np.zeros(samples), [])
     if limits.estimator == "paper":
         offset, intervals = _paper_intervals(track, limits.tau)
     else:
-        if jumps is None:
-            jumps = _find_jumps(Signals(*kinematic_changes(track.reading, track.composite, track.geometry)), limits)[0]
+        if found is None:
+            signals = Signals(*kinematic_changes(track.reading, track.composite, track.geometry))
+            found = signals, _find_jumps(signals, limits)[0]
         flips = [] if track.carry is None else _roll_flips(track, limits.flip)
-        offset, intervals = _kinematic_offset(jumps, samples, limits, flips)
+        offset, intervals = _kinematic_offset(found[1], found[0], limits, flips)
         intervals = _with_roll_flips(intervals, flips)
     if not intervals:  # nothing flagged, so the offset is zero: the rotations come back as they are
         return ChainResult(track.parent, track.child, offset, [])
@@ -1553,10 +1596,11 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
         hit = [moved[b] for b in chain.reads if b in moved]
         # An earlier chain's correction changed this one's bones: its input is read again.
         track = chain_track(current, chain, geoms[chain]) if hit else tracks[k]
-        jumps = None
+        found = None
         if batch is not None:
             jumps = _patched_jumps(signals[k], track, np.logical_or.reduce(hit), limits) if hit else batch[k]
-        result = _refine(track, limits, None if keep is None else keep.get(chain, []), jumps)
+            found = signals[k], jumps
+        result = _refine(track, limits, None if keep is None else keep.get(chain, []), found)
         # Nothing flagged, nothing changed: no mask to make.
         if result.intervals and (changed := result.offset != 0.0).any():
             for bone in (chain.parent, chain.child):

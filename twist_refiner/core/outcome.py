@@ -18,6 +18,7 @@ STATUS_LABELS = {
     "roll_flip": "Flagged only: roll flip",
     "ignored": "Ignored",
     "slight": "Flagged only: slight and long",
+    "wandering": "Flagged only: level not held",
 }
 """Every status an interval can have, with the label the results list shows. New statuses go last:
 Blender stores a row's status by its place here (`properties.STATUS_ITEMS`), so a saved file keeps
@@ -33,10 +34,11 @@ STATUS_PHRASES = {
     "roll_flip": "left for review (roll flip)",
     "ignored": "ignored",
     "slight": "left for review (slight and long)",
+    "wandering": "left for review (level not held)",
 }
 """The same statuses as counted in a run's summary ("2 too long to correct")."""
 
-FLAGGED_ONLY = ("too_long", "range_edge", "low_confidence", "roll_flip", "slight")
+FLAGGED_ONLY = ("too_long", "range_edge", "low_confidence", "roll_flip", "slight", "wandering")
 """Statuses of intervals Refine Twist cannot or will not correct, whatever the review says."""
 
 
@@ -141,6 +143,14 @@ def classify(
             "fps): over that long a few degrees of natural counter-twist come and go, and one closes an onset this "
             "small by chance as well as an error's return would, so it is left as it is; review it and correct it "
             "by hand if it is wrong",
+        )
+    if held == "wandering":
+        return Outcome(
+            "wandering",
+            f"it lasts {frames} frames ({frames / limits.fps:.2f} s at {limits.fps:.4g} fps) and the twist inside it "
+            f"moves further than its offset of {abs(peak):.1f}°: no level holds between its ends, which are likely "
+            "two different motions rather than one error's onset and return, so it is left as it is; review it "
+            "and correct it by hand if it is wrong",
         )
     if detect_only:
         return Outcome("to_correct", "Refine Twist will correct it")
