@@ -754,17 +754,26 @@ def test_a_long_offset_smaller_than_the_twist_inside_it_is_flagged_and_left_alon
         bad_p, bad_c = inject(clip_p, clip_c, [(first, last, degrees)])
         return bad_p, bad_c, refine(bad_p, bad_c)
 
-    bad_p, bad_c, result = refined(200, 349, 10.0)
-    (found,) = [iv for iv in result.intervals if iv.first <= 280 <= iv.last]
-    assert (found.first, found.last, found.held, found.corrected) == (200, 349, "wandering", False)
-    assert abs(found.peak - 10.0) < 1.0
+    _assert_flagged_and_left_alone(*refined(200, 349, 10.0), (200, 349, "wandering"), 10.0, at=280)
+    for first, last, degrees in ((200, 349, 40.0), (230, 329, 10.0)):
+        _assert_corrected(refined(first, last, degrees)[2], (first, last), clip_p, at=280)
+
+
+def _assert_flagged_and_left_alone(bad_p, bad_c, result, expected: tuple[int, int, str], peak: float, at: int):
+    """The one interval over sample `at` is `expected` (first, last, held), its offset `peak` (to 0.5°),
+    and the rotations come back exactly as they went in."""
+    (found,) = [iv for iv in result.intervals if iv.first <= at <= iv.last]
+    assert (found.first, found.last, found.held, found.corrected) == (*expected, False)
+    assert abs(found.peak - peak) < 0.5
     np.testing.assert_array_equal(result.parent, bad_p)
     np.testing.assert_array_equal(result.child, bad_c)
-    for first, last, degrees in ((200, 349, 40.0), (230, 329, 10.0)):
-        _, _, result = refined(first, last, degrees)
-        (found,) = [iv for iv in result.intervals if iv.first <= 280 <= iv.last]
-        assert (found.first, found.last, found.corrected) == (first, last, True)
-        assert metrics.error_degrees(result.parent, clip_p).max() < 0.5
+
+
+def _assert_corrected(result, span: tuple[int, int], truth, at: int):
+    """The one interval over sample `at` spans `span` and is corrected, the parent back within 0.5° of `truth`."""
+    (found,) = [iv for iv in result.intervals if iv.first <= at <= iv.last]
+    assert (found.first, found.last, found.corrected) == (*span, True)
+    assert metrics.error_degrees(result.parent, truth).max() < 0.5
 
 
 @pytest.mark.parametrize("seed", [0, 3])
@@ -781,14 +790,6 @@ def test_a_slight_level_held_over_half_a_second_is_flagged_and_left_alone(seed):
         bad_p, bad_c = engine.add_twist(parent, child, GEOMETRY, level)
         return bad_p, bad_c, engine.refine_chain(bad_p, bad_c, GEOMETRY, fps=120.0)
 
-    bad_p, bad_c, result = refined(100, 219, 4.0)
-    (found,) = [iv for iv in result.intervals if iv.first <= 150 <= iv.last]
-    assert (found.first, found.last, found.held, found.corrected) == (100, 219, "slight", False)
-    assert abs(found.peak - 4.0) < 0.5
-    np.testing.assert_array_equal(result.parent, bad_p)
-    np.testing.assert_array_equal(result.child, bad_c)
+    _assert_flagged_and_left_alone(*refined(100, 219, 4.0), (100, 219, "slight"), 4.0, at=150)
     for first, last, degrees in ((100, 129, 4.0), (100, 219, 12.0)):
-        _, _, result = refined(first, last, degrees)
-        (found,) = [iv for iv in result.intervals if iv.first <= 110 <= iv.last]
-        assert (found.first, found.last, found.corrected) == (first, last, True)
-        assert np.degrees(Q.angle_between(result.parent, parent)).max() < 0.5
+        _assert_corrected(refined(first, last, degrees)[2], (first, last), parent, at=110)
