@@ -439,11 +439,11 @@ def test_a_two_frame_counter_rotation_at_30_fps_is_found_and_removed(seed):
 
 @pytest.mark.parametrize("natural", [-8.0, 8.0])
 def test_an_error_whose_onset_shares_its_step_with_natural_counter_twist_is_paired_and_removed(natural):
-    # At 30 fps one step holds a quarter of a second's motion: a natural counter-twist of 8° on the
-    # step of a 30° error's onset reads the onset as 22° or 38° against a 30° return, too far apart
-    # for the pairing's closing rule or for a confident correction. Two pure jumps that nothing else
-    # explains are still that one error, corrected within a fifth of its size; the natural twist
-    # stays as it was.
+    # At 30 fps one step holds four times the motion of one at 120 fps: a natural counter-twist of 8°
+    # on the step of a 30° error's onset reads the onset as 22° or 38° against a 30° return, too far
+    # apart for the pairing's closing rule or for a confident correction. Two pure jumps that nothing
+    # else explains are still that one error, corrected within a fifth of its size; the natural
+    # twist stays as it was.
     parent, child = limb_motion(6.0, 30.0, seed=3)
     clip_p, clip_c = inject(parent, child, [(60, len(parent) - 1, natural)])
     bad_p, bad_c = inject(clip_p, clip_c, [(60, 75, 30.0)])
