@@ -1087,10 +1087,10 @@ def _holds_across(correction: Correction, flip: roll_flip.Span, ramp: int) -> bo
     return abs(own) < HOLD_SHARE * abs(flip.parent_change)
 
 
-def _wandering(corrections: list[Correction], signals: Signals, longest: int):
-    """(corrections kept, intervals held): a correction that lasts more than `longest` steps is flagged
-    instead ("wandering") where the chain's counter-twist inside it, every correction removed, moves
-    over a wider range than the correction's own offset.
+def _wandering(corrections: list[Correction], offset: np.ndarray, signals: Signals, longest: int):
+    """(offset, corrections made, intervals held), from the `corrections` and the `offset` they lay: a
+    correction that lasts more than `longest` steps is flagged instead ("wandering") where the chain's
+    counter-twist inside it, every correction removed, moves over a wider range than its own offset.
 
     An error holds one level between its onset and its return. Over a second or more, natural
     counter-twist comes and goes (a forearm turning with the elbow bent), and the ends of two
@@ -1101,17 +1101,20 @@ def _wandering(corrections: list[Correction], signals: Signals, longest: int):
     """
     long = [k for k, c in enumerate(corrections) if c.starts[-1] - c.starts[0] > longest]
     if not long:
-        return corrections, []
+        return offset, corrections, []
     counter = signals.counter
     own = np.sign(counter) * np.maximum(0.0, np.abs(counter) - 0.5 * np.abs(signals.common))
-    level = np.concatenate(([0.0], np.cumsum(own))) - _offset_of(corrections, counter.size + 1)
+    level = np.concatenate(([0.0], np.cumsum(own))) - offset
     held = set()
     for k in long:
         inside = level[corrections[k].starts[0] : corrections[k].starts[-1]]
         if math.radians(abs(corrections[k].interval.peak)) < float(inside.max() - inside.min()):
             held.add(k)
-    kept = [c for k, c in enumerate(corrections) if k not in held]
-    return kept, [replace(corrections[k].interval, corrected=False, held="wandering") for k in sorted(held)]
+    if not held:
+        return offset, corrections, []
+    made = [c for k, c in enumerate(corrections) if k not in held]
+    flagged = [replace(corrections[k].interval, corrected=False, held="wandering") for k in sorted(held)]
+    return _offset_of(made, offset.size), made, flagged
 
 
 def _held_across_flips(corrections: list[Correction], flips: list[roll_flip.Span], samples: int, ramp: int):
@@ -1194,9 +1197,7 @@ def _kinematic_offset(
             continue
         corrections.append(Correction(_interval(starts[0], starts[-1] - 1, peak, confidence), levels, starts))
     offset, made, held = _held_across_flips(corrections, flips, samples, limits.ramp)
-    made, wandering = _wandering(made, signals, limits.wander)
-    if wandering:
-        offset = _offset_of(made, samples)
+    offset, made, wandering = _wandering(made, offset, signals, limits.wander)
     intervals += [c.interval for c in made] + held + wandering
     for k in np.flatnonzero(unpaired).tolist():
         steps = jumps.clear.steps[clear.members[k]]
