@@ -753,6 +753,11 @@ def _split_at_returns(run: Run, sizes: np.ndarray, tolerance: float):
             start, level = k + 1, 0.0
 
 
+def _under(spans, ends: tuple[int, int], own: int | None = None) -> bool:
+    """Whether either of two steps lies within one of the (first, last) step `spans` but span `own`."""
+    return any(g != own and (lo <= ends[0] <= hi or lo <= ends[1] <= hi) for g, (lo, hi) in enumerate(spans))
+
+
 def _weak_partner(k: int, jumps: ChainJumps, spans, taken, max_len: int) -> int | None:
     """The weak step that best returns unpaired jump k, or None.
 
@@ -768,7 +773,7 @@ def _weak_partner(k: int, jumps: ChainJumps, spans, taken, max_len: int) -> int 
         if used or abs(other - step) > max_len:
             continue
         lo, hi = sorted((step, other))
-        if any(lo < s < hi for s in steps) or any(a <= lo <= b or a <= hi <= b for a, b in spans):
+        if any(lo < s < hi for s in steps) or _under(spans, (lo, hi)):
             continue
         gap = abs(_wrap_scalar(size + weak_sizes[r]))
         if gap < best_gap:
@@ -1012,10 +1017,7 @@ def _lone_pairs(pairing: Pairing, weak: Ramps, tolerance: float, max_len: int) -
 
     def alone(a: int, own: int | None = None) -> bool:
         """Whether events a and a + 1 are pure and lie under no interval but group `own`."""
-        if min(purity[a], purity[a + 1]) < LONE_PURITY:
-            return False
-        ends = (steps[a], steps[a + 1])
-        return not any(g != own and (lo <= ends[0] <= hi or lo <= ends[1] <= hi) for g, (lo, hi) in enumerate(spans))
+        return min(purity[a], purity[a + 1]) >= LONE_PURITY and not _under(spans, (steps[a], steps[a + 1]), own)
 
     groups = []
     for g, group in enumerate(pairing.groups):
