@@ -15,8 +15,17 @@ LIMITS = outcome.Limits(samples=480, max_len=48, seconds=2.0, fps=24.0, range_li
 def test_statuses_keep_their_places_so_saved_rows_keep_their_status() -> None:
     """Blender stores an enum by the item's place: a status added in the middle would turn every saved
     row after it into the next status when a file made before is opened."""
-    first = ["to_correct", "corrected", "blended", "too_long", "range_edge", "low_confidence", "roll_flip", "ignored"]
-    first.append("slight")
+    first = [
+        "to_correct",
+        "corrected",
+        "blended",
+        "too_long",
+        "range_edge",
+        "low_confidence",
+        "roll_flip",
+        "ignored",
+        "slight",
+    ]
     assert list(outcome.STATUS_LABELS)[: len(first)] == first
 
 
