@@ -1370,20 +1370,21 @@ def _kept(offset: np.ndarray, intervals: list[Interval], keep) -> tuple[np.ndarr
 
 
 def _refine(
-    track: ChainTrack, limits: Limits, keep=None, found: tuple[Signals, ChainJumps] | None = None
+    track: ChainTrack, limits: Limits, keep=None, signals: Signals | None = None, jumps: ChainJumps | None = None
 ) -> ChainResult:
-    """refine_chain on validated input; `found` are this chain's precomputed signals and `_find_jumps`, if any."""
+    """refine_chain on validated input; `signals` and `jumps` are this chain's precomputed kinematic signals
+    and `_find_jumps`, if any."""
     samples = track.parent.shape[0]
     if samples < 3:
         return ChainResult(track.parent, track.child, np.zeros(samples), [])
     if limits.estimator == "paper":
         offset, intervals = _paper_intervals(track, limits.tau)
     else:
-        if found is None:
+        if signals is None or jumps is None:
             signals = Signals(*kinematic_changes(track.reading, track.composite, track.geometry))
-            found = signals, _find_jumps(signals, limits)[0]
+            jumps = _find_jumps(signals, limits)[0]
         flips = [] if track.carry is None else _roll_flips(track, limits.flip)
-        offset, intervals = _kinematic_offset(found[1], found[0], limits, flips)
+        offset, intervals = _kinematic_offset(jumps, signals, limits, flips)
         intervals = _with_roll_flips(intervals, flips)
     if not intervals:  # nothing flagged, so the offset is zero: the rotations come back as they are
         return ChainResult(track.parent, track.child, offset, [])
@@ -1599,11 +1600,11 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
         hit = [moved[b] for b in chain.reads if b in moved]
         # An earlier chain's correction changed this one's bones: its input is read again.
         track = chain_track(current, chain, geoms[chain]) if hit else tracks[k]
-        found = None
+        jumps = None
         if batch is not None:
             jumps = _patched_jumps(signals[k], track, np.logical_or.reduce(hit), limits) if hit else batch[k]
-            found = signals[k], jumps
-        result = _refine(track, limits, None if keep is None else keep.get(chain, []), found)
+        kept = None if keep is None else keep.get(chain, [])
+        result = _refine(track, limits, kept, None if batch is None else signals[k], jumps)
         # Nothing flagged, nothing changed: no mask to make.
         if result.intervals and (changed := result.offset != 0.0).any():
             for bone in (chain.parent, chain.child):
