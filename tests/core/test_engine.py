@@ -793,3 +793,33 @@ def test_a_slight_level_held_over_half_a_second_is_flagged_and_left_alone(seed):
     _assert_flagged_and_left_alone(*refined(100, 219, 4.0), (100, 219, "slight"), 4.0, at=150)
     for first, last, degrees in ((100, 129, 4.0), (100, 219, 12.0)):
         _assert_corrected(refined(first, last, degrees)[2], (first, last), parent, at=110)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_an_interval_held_for_review_and_accepted_is_corrected_with_the_child_kept(seed):
+    # Held for review: a slight 4° level over a second, a 60° level whose return falls 13° short (low
+    # confidence), and a 70° jump that never returns. Accepted in the review, the two paired ones are
+    # corrected as any other interval, the child keeping its global orientation; the unreturned jump
+    # has no return to bound its offset and stays as it is; an interval not accepted stays held.
+    parent, child = limb_motion(8.0, 120.0, seed=seed)
+    n = len(parent)
+    offset = np.zeros(n)
+    offset[100:220] = np.radians(4.0)
+    offset[400:461] = np.radians(60.0)
+    offset[461:] = np.radians(13.0)
+    offset[800:] += np.radians(70.0)
+    bad_p, bad_c = engine.add_twist(parent, child, GEOMETRY, offset)
+    held = {iv.first: (iv.last, iv.held) for iv in refine(bad_p, bad_c).intervals}
+    assert held == {100: (219, "slight"), 400: (460, "low_confidence"), 800: (800, "unreturned")}
+
+    result = refine(bad_p, bad_c, accept=[(150, 160), (420, 430), (800, 810)])
+    found = {iv.first: (iv.last, iv.corrected, iv.held) for iv in result.intervals}
+    assert found == {100: (219, True, ""), 400: (460, True, ""), 800: (800, False, "unreturned")}
+    assert metrics.error_degrees(result.parent[:300], parent[:300]).max() < 0.5
+    assert metrics.error_degrees(result.parent[400:461], parent[400:461]).max() < 15.0  # was 60°
+    np.testing.assert_array_equal(result.parent[620:], bad_p[620:])
+    kept = metrics.error_degrees(child_global(result.parent, result.child), child_global(bad_p, bad_c))
+    assert kept.max() < 1e-6
+
+    only_one = refine(bad_p, bad_c, accept=[(150, 160)])
+    assert {iv.first: iv.held for iv in only_one.intervals} == {100: "", 400: "low_confidence", 800: "unreturned"}

@@ -1056,6 +1056,13 @@ class Correction(NamedTuple):
     interval: Interval
     levels: list[float]
     starts: list[int]
+    accepted: bool = False
+    """The user accepted it in the review (`refine_chains`' `accept`): no rule holds it for review."""
+
+
+def _accepted(first: int, last: int, ranges) -> bool:
+    """Whether samples first..last overlap one of the accepted (first, last) sample `ranges`."""
+    return any(a <= last and first <= b for a, b in ranges)
 
 
 def _offset_of(corrections: list[Correction], samples: int) -> np.ndarray:
@@ -1101,7 +1108,7 @@ def _wandering(corrections: list[Correction], offset: np.ndarray, signals: Signa
     counter-twist reading by half its common twist, which is no counter-twist: each step's reading
     counts only beyond that.
     """
-    long = [k for k, c in enumerate(corrections) if c.starts[-1] - c.starts[0] > longest]
+    long = [k for k, c in enumerate(corrections) if c.starts[-1] - c.starts[0] > longest and not c.accepted]
     if not long:
         return offset, corrections, []
     counter = signals.counter
@@ -1132,7 +1139,7 @@ def _held_across_flips(corrections: list[Correction], flips: list[roll_flip.Span
     if not flips or not corrections:
         return offset, corrections, []
     left = [f for f in flips if not roll_flip.cancels(_left_of(f, offset), f.parent_change)]
-    across = {k for f in left for k, c in enumerate(corrections) if _holds_across(c, f, ramp)}
+    across = {k for f in left for k, c in enumerate(corrections) if not c.accepted and _holds_across(c, f, ramp)}
     if not across:
         return offset, corrections, []
     made = [c for k, c in enumerate(corrections) if k not in across]
@@ -1141,7 +1148,7 @@ def _held_across_flips(corrections: list[Correction], flips: list[roll_flip.Span
 
 
 def _kinematic_offset(
-    jumps: ChainJumps, signals: Signals, limits: Limits, flips: list[roll_flip.Span] = ()
+    jumps: ChainJumps, signals: Signals, limits: Limits, flips: list[roll_flip.Span] = (), accept=()
 ) -> tuple[np.ndarray, list[Interval]]:
     """Level-shift offsets (radians, (T,)) and intervals from validated, paired counter-twist jumps.
 
@@ -1154,7 +1161,9 @@ def _kinematic_offset(
     the clip ends), it is flagged with its whole size but not corrected, as is an
     interval whose confidence is below the floor, whose offset is slight for how long it lasts
     (SLIGHT), smaller than the counter-twist's moves inside it (from the chain's `signals`, see
-    `_wandering`), or would hold across one of the chain's roll `flips` (`_held_across_flips`).
+    `_wandering`), or would hold across one of the chain's roll `flips` (`_held_across_flips`);
+    unless it overlaps one of the (first, last) sample ranges the user `accept`ed, which corrects any
+    paired interval.
     """
     samples = signals.counter.size + 1
     if jumps.clear.steps.size == 0:
@@ -1190,14 +1199,18 @@ def _kinematic_offset(
         confidence = _confidence(*purity, group.closing, slack, peak, jumps.tolerance, group.lone)
         if len(group.rows) == 2 and _swings(*(every.steps[members[r]] for r in group.rows.tolist())):
             confidence = 0.0
+        interval = _interval(starts[0], starts[-1] - 1, peak, confidence)
+        if _accepted(interval.first, interval.last, accept):
+            corrections.append(Correction(interval, levels, starts, accepted=True))
+            continue
         if confidence < floor:
             # Flagged only: the offset as the onset left it, with nothing spread over it.
             intervals.append(_interval(starts[0], starts[-1] - 1, max(raw, key=abs), confidence, "low_confidence"))
             continue
         if abs(peak) < math.radians(SLIGHT) and starts[-1] - starts[0] > limits.slight:
-            intervals.append(_interval(starts[0], starts[-1] - 1, peak, confidence, "slight"))
+            intervals.append(replace(interval, corrected=False, held="slight"))
             continue
-        corrections.append(Correction(_interval(starts[0], starts[-1] - 1, peak, confidence), levels, starts))
+        corrections.append(Correction(interval, levels, starts))
     offset, made, held = _held_across_flips(corrections, flips, samples, limits.ramp)
     offset, made, wandering = _wandering(made, offset, signals, limits.wander)
     intervals += [c.interval for c in made] + held + wandering
@@ -1370,7 +1383,12 @@ def _kept(offset: np.ndarray, intervals: list[Interval], keep) -> tuple[np.ndarr
 
 
 def _refine(
-    track: ChainTrack, limits: Limits, keep=None, signals: Signals | None = None, jumps: ChainJumps | None = None
+    track: ChainTrack,
+    limits: Limits,
+    keep=None,
+    signals: Signals | None = None,
+    jumps: ChainJumps | None = None,
+    accept=(),
 ) -> ChainResult:
     """refine_chain on validated input; `signals` and `jumps` are this chain's precomputed kinematic signals
     and `_find_jumps`, if any."""
@@ -1384,7 +1402,7 @@ def _refine(
             signals = Signals(*kinematic_changes(track.reading, track.composite, track.geometry))
             jumps = _find_jumps(signals, limits)[0]
         flips = [] if track.carry is None else _roll_flips(track, limits.flip)
-        offset, intervals = _kinematic_offset(jumps, signals, limits, flips)
+        offset, intervals = _kinematic_offset(jumps, signals, limits, flips, accept)
         intervals = _with_roll_flips(intervals, flips)
     if not intervals:  # nothing flagged, so the offset is zero: the rotations come back as they are
         return ChainResult(track.parent, track.child, offset, [])
@@ -1440,6 +1458,7 @@ def refine_chain(
     keep: list[tuple[int, int]] | None = None,
     middle: Sequence[np.ndarray] = (),
     above: Sequence[np.ndarray] = (),
+    accept: Sequence[tuple[int, int]] = (),
 ) -> ChainResult:
     """Detect twist errors on one chain and remove them from the parent.
 
@@ -1447,7 +1466,9 @@ def refine_chain(
     chain across a hinge; above: those of the bones above the parent in its split segment. fps
     converts the threshold (°/s) and the longest interval (s) to samples. keep: if given, only
     offsets inside these (first, last) sample ranges are removed; other intervals are reported
-    uncorrected.
+    uncorrected. accept: (first, last) sample ranges the user accepted in the review: a paired
+    interval overlapping one is corrected even where a rule would hold it for review (see
+    `refine_chains`).
     """
     names = tuple(f"middle{k}" for k in range(len(middle)))
     uppers = tuple(f"above{k}" for k in range(len(above)))
@@ -1464,6 +1485,7 @@ def refine_chain(
         fps=fps,
         settings=settings,
         keep=None if keep is None else {chain: keep},
+        accept={chain: accept},
     )
     return results[chain]
 
@@ -1564,13 +1586,17 @@ def _patched_jumps(signals: Signals, track: ChainTrack, frames: np.ndarray, limi
     return _find_jumps(signals, limits)[0]
 
 
-def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings(), keep=None):
+def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings(), keep=None, accept=None):
     """Refine several chains of one skeleton in order (root-first), each seeing the last's output.
 
     rotations: bone name -> (T, 4), for every bone of every chain (middle bones too).
     geometries: Chain -> ChainGeometry. keep: optional Chain -> list of (first, last)
-    sample ranges. Returns (new rotations, Chain -> ChainResult). A chain across a hinge
-    whose middle bones twist in this clip is left alone, its result saying why.
+    sample ranges. accept: optional Chain -> (first, last) sample ranges the user accepted in the
+    review: an interval with an onset and a return that overlaps one is corrected even where the
+    kinematic estimator would hold it for review (below the confidence floor, slight and long, its
+    level not held, across a roll flip); an unreturned jump or a roll flip nothing pairs has no
+    return to bound its offset and stays flagged. Returns (new rotations, Chain -> ChainResult). A
+    chain across a hinge whose middle bones twist in this clip is left alone, its result saying why.
 
     The kinematic signals and jumps are found in vectorized passes over blocks of chains; where
     an earlier chain's correction changed a chain's bones, only the steps next to the
@@ -1604,7 +1630,8 @@ def refine_chains(rotations, chains, geometries, *, fps, settings=RefineSettings
         if batch is not None:
             jumps = _patched_jumps(signals[k], track, np.logical_or.reduce(hit), limits) if hit else batch[k]
         kept = None if keep is None else keep.get(chain, [])
-        result = _refine(track, limits, kept, None if batch is None else signals[k], jumps)
+        accepted = () if accept is None else accept.get(chain, ())
+        result = _refine(track, limits, kept, None if batch is None else signals[k], jumps, accepted)
         # Nothing flagged, nothing changed: no mask to make.
         if result.intervals and (changed := result.offset != 0.0).any():
             for bone in (chain.parent, chain.child):
