@@ -172,6 +172,7 @@ def _preview(obj, channels, chain, geometry, row, scene) -> twist_plot.Series | 
         keep=[(int(rows[0]), int(rows[-1]))],
         middle=keys.middle,
         above=keys.above,
+        accept=[(int(rows[0]), int(rows[-1]))] if row.state == "ACCEPTED" else (),
     )
     share = weights(len(frames), [Span(int(rows[0]), int(rows[-1]), row.strength, row.ease)])
     new_parent, new_child = engine.add_twist(
@@ -198,6 +199,7 @@ def plot_for(context) -> twist_plot.Plot | None:
         row.ease,
         row.applied,
         row.status,
+        row.state,
     )
     if key not in _cache:
         _cache.clear()
@@ -214,7 +216,7 @@ def _compute(context, obj, action, kept, row) -> twist_plot.Plot | None:
         before = _series(obj, before_channels, chain, geometry)
         if row.applied:
             after, label = _series(obj, current, chain, geometry), "after"
-        elif row.state == "IGNORED" or row.status.lower() in outcome.FLAGGED_ONLY:
+        elif not outcome.refine_corrects(row.status.lower(), row.state):
             after, label = before, "unchanged"
         else:
             after, label = _preview(obj, current, chain, geometry, row, context.scene), "preview"

@@ -37,7 +37,7 @@ def row_icon(item) -> str:
     status = item.status.lower()
     if item.state == "IGNORED" or status == "ignored":
         return "CANCEL"
-    if status in outcome.FLAGGED_ONLY:
+    if status in outcome.FLAGGED_ONLY and not outcome.refine_corrects(status, item.state):
         return "ERROR"
     if status == "blended":
         return "MOD_OPACITY"
@@ -58,10 +58,10 @@ def status_counts(intervals) -> str:
 
 def refine_plan(intervals) -> str:
     """What Refine Twist will do with the stored intervals, for the line above the list."""
-    todo = [iv for iv in intervals if iv.state != "IGNORED" and iv.status.lower() not in outcome.FLAGGED_ONLY]
+    todo = [iv for iv in intervals if outcome.refine_corrects(iv.status.lower(), iv.state)]
     accepted = sum(iv.state == "ACCEPTED" for iv in todo)
     ignored = sum(iv.state == "IGNORED" for iv in intervals)
-    flagged = sum(iv.state != "IGNORED" and iv.status.lower() in outcome.FLAGGED_ONLY for iv in intervals)
+    flagged = len(intervals) - len(todo) - ignored
     text = f"Refine Twist corrects {len(todo)} ({accepted} accepted, {len(todo) - accepted} pending)"
     left = [f"{n} {what}" for n, what in ((ignored, "ignored"), (flagged, "not correctable")) if n]
     return text + ("; " + " and ".join(left) + " stay as they are" if left else "")
@@ -227,10 +227,9 @@ def interval_details(layout: bpy.types.UILayout, context: bpy.types.Context, ite
     if item.reason:
         wrapped_label(col, context, item.reason[0].upper() + item.reason[1:])
     row = col.row(align=True)
-    flagged_only = status in outcome.FLAGGED_ONLY
     for state, text, icon in (("ACCEPTED", "Accept", "CHECKMARK"), ("IGNORED", "Ignore", "CANCEL")):
         button = row.row(align=True)
-        button.enabled = not (flagged_only and state == "ACCEPTED")
+        button.enabled = state == "IGNORED" or outcome.refine_corrects(status, state)
         op = button.operator("anim.twist_interval_review", text=text, icon=icon, depress=item.state == state)
         op.index = index
         op.state = "PENDING" if item.state == state else state

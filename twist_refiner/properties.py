@@ -241,6 +241,7 @@ class TwistInterval(bpy.types.PropertyGroup):
         description="The animator's decision on this interval",
         items=INTERVAL_STATE_ITEMS,
         default="PENDING",
+        update=redraw_editors,
     )
     applied: BoolProperty(name="Corrected", description="This interval was corrected in the action")
     strength: FloatProperty(

@@ -294,12 +294,13 @@ def _detect(
     # Sparse keys are further apart than a frame: the threshold is per second, so scale it.
     sample_rate = fps / float(np.median(np.diff(timeline)))
     keep = _kept_ranges(target.action, timeline, used)
+    accept = _accepted_ranges(target.action, timeline, used)
     if progress is not None:
         progress(0, len(used))
     try:
         # All chains in one call: the engine finds their jumps in vectorized passes over blocks of chains.
         current, chain_results = engine.refine_chains(
-            samples.rotations, used, samples.geometries, fps=sample_rate, settings=settings, keep=keep
+            samples.rotations, used, samples.geometries, fps=sample_rate, settings=settings, keep=keep, accept=accept
         )
     except ValueError as exc:
         raise RefineError(str(exc)) from None
@@ -321,8 +322,9 @@ def _detect(
         target.limits is not None,
         settings.min_confidence,
     )
-    kept = _kept_samples(keep, chain_results, len(timeline))
-    intervals = refine_bvh.frame_intervals(chain_results, detect_only, bounds, timeline, kept, partial)
+    kept = _sample_masks(keep, chain_results, len(timeline))
+    accepted = _sample_masks(accept, chain_results, len(timeline))
+    intervals = refine_bvh.frame_intervals(chain_results, detect_only, bounds, timeline, kept, partial, accepted)
     too_long = rate_advice.too_long_count(chain_results, bounds)
     advice = ""
     if too_long:
@@ -342,12 +344,20 @@ def _detect(
 
 def _kept_ranges(action: bpy.types.Action, timeline: np.ndarray, chains: list[Chain]):
     """Per chain, the sample ranges the engine may correct (all but the ignored), or None."""
-    ignored = results.ignored_ranges(action)
+    ignored = results.reviewed_ranges(action, "IGNORED")
     if not ignored:
         return None
     return {
         c: _complement(len(timeline), _sample_ranges(timeline, ignored.get((c.parent, c.child), []))) for c in chains
     }
+
+
+def _accepted_ranges(action: bpy.types.Action, timeline: np.ndarray, chains: list[Chain]):
+    """Per chain, the sample ranges of the intervals the review accepted, or None."""
+    accepted = results.reviewed_ranges(action, "ACCEPTED")
+    if not accepted:
+        return None
+    return {c: _sample_ranges(timeline, accepted.get((c.parent, c.child), [])) for c in chains}
 
 
 def _plan_writes(samples: _Samples, current: dict[str, np.ndarray], warn: Warn) -> list[action_data.BoneWrite]:
@@ -492,14 +502,14 @@ def _original_rotations(obj, action, channels, bones: list[str], keys, limits, t
     return out
 
 
-def _kept_samples(keep, chains, samples: int) -> dict[Chain, np.ndarray] | None:
-    """Per chain, the samples inside the ranges to keep (None: the user ignored nothing)."""
-    if keep is None:
+def _sample_masks(ranges, chains, samples: int) -> dict[Chain, np.ndarray] | None:
+    """Per chain, the samples inside its (first, last) sample `ranges` (None: no ranges given)."""
+    if ranges is None:
         return None
     masks = {}
     for chain in chains:
         mask = np.zeros(samples, bool)
-        for first, last in keep[chain]:
+        for first, last in ranges[chain]:
             mask[first : last + 1] = True
         masks[chain] = mask
     return masks

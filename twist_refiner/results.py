@@ -132,15 +132,16 @@ def strengths(action: bpy.types.Action) -> dict[tuple[str, str], list[tuple[int,
     return out
 
 
-def ignored_ranges(action: bpy.types.Action) -> dict[tuple[str, str], list[tuple[int, int]]]:
-    """(parent, child) -> frame ranges of the intervals the animator ignored.
+def reviewed_ranges(action: bpy.types.Action, state: str) -> dict[tuple[str, str], list[tuple[int, int]]]:
+    """(parent, child) -> frame ranges of the intervals the animator gave the review `state`.
 
-    Refine Twist corrects every correctable interval except these: a pending interval is
-    corrected as an accepted one is, so reviewing some rows never skips the others.
+    Refine Twist corrects every correctable interval except the IGNORED ones: a pending interval is
+    corrected as an accepted one is, so reviewing some rows never skips the others. ACCEPTED ones
+    are corrected even where the engine would hold them for review (`outcome.ACCEPTABLE`).
     """
     ranges: dict[tuple[str, str], list[tuple[int, int]]] = {}
     for iv in action.twist_refiner_results.intervals:
-        if iv.state == "IGNORED":
+        if iv.state == state:
             ranges.setdefault((iv.bone, iv.child), []).append((iv.frame_start, iv.frame_end))
     return ranges
 

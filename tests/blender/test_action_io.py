@@ -369,12 +369,12 @@ def test_results_keep_reviews_and_own_markers(clean_file) -> None:
         results.FrameInterval("RightLeg", "RightFoot", 40, 45, -30.0, 0.7, True),
     ]
     results.store(action, first, summary="s", estimator="kinematic", threshold=120.0, detect_only=True)
-    assert results.ignored_ranges(action) == {}
+    assert results.reviewed_ranges(action, "IGNORED") == {}
     res = action.twist_refiner_results
     assert [iv.applied for iv in res.intervals] == [False, False]
     res.intervals[0].state = "ACCEPTED"
     res.intervals[1].state = "IGNORED"
-    assert results.ignored_ranges(action) == {("RightLeg", "RightFoot"): [(40, 45)]}
+    assert results.reviewed_ranges(action, "IGNORED") == {("RightLeg", "RightFoot"): [(40, 45)]}
     assert results.add_markers(scene, action) == 2
     assert results.add_markers(scene, action) == 0
 

@@ -360,6 +360,44 @@ def test_minimum_confidence_flags_without_correcting(twisted_clip) -> None:
     assert bpy.context.scene.twist_refiner.min_confidence == 1.0
 
 
+def test_an_interval_held_for_review_and_accepted_is_corrected_the_others_left_as_they_were(twisted_clip) -> None:
+    """Below Minimum Confidence both injected errors are only flagged. Accepting the arm's row in the
+    review and refining again corrects it, the hand keeping its global orientation; the leg's row, not
+    accepted, stays flagged with its keys as they were. A roll flip or a jump that never returns has no
+    return to bound its offset: its Accept stays off (checked on the panel's rule)."""
+    from twist_refiner import panels
+    from twist_refiner.core import outcome
+    from twist_refiner.core import quaternion as Q
+
+    obj, clean = twisted_clip
+    assert _run(obj, bpy.ops.anim.refine_twist, min_confidence=1.0) == {"FINISHED"}
+    res = obj.animation_data.action.twist_refiner_results
+    index = next(k for k, iv in enumerate(res.intervals) if iv.bone == ARM.parent)
+    assert res.intervals[index].status == "LOW_CONFIDENCE"
+    res.active_index = index
+    assert _plot(obj).after_label == "unchanged"
+    assert _run(obj, bpy.ops.anim.twist_interval_review, index=index, state="ACCEPTED") == {"FINISHED"}
+    assert panels.refine_plan(res.intervals).startswith("Refine Twist corrects 1 (1 accepted, 0 pending); 1 not")
+    plot = _plot(obj)  # the twist plot previews the correction the accepted row will get
+    assert plot.after_label == "preview"
+    assert abs(_level(plot.after.parent, plot.after.frames, plot.first, plot.last)) < 3.0
+    before, held = snapshot(obj, ("co",)), _child_global(obj, ARM)
+    assert _run(obj, bpy.ops.anim.refine_twist, min_confidence=1.0) == {"FINISHED"}
+    arm = next(iv for iv in res.intervals if iv.bone == ARM.parent)
+    leg = next(iv for iv in res.intervals if iv.bone == LEG.parent)
+    assert (arm.status, arm.state, arm.applied) == ("CORRECTED", "ACCEPTED", True), _rows(obj)
+    assert arm.reason.startswith("accepted in the review: the offset was removed")
+    assert (leg.status, leg.applied) == ("LOW_CONFIDENCE", False), _rows(obj)
+    first, last, _degrees = INJECTED_FOR_REVIEW[ARM]
+    assert error_degrees(obj, clean, ARM.parent, first, last) < 1.0
+    assert np.degrees(Q.angle_between(_child_global(obj, ARM), held)).max() < 1e-3
+    after = snapshot(obj, ("co",))
+    legs = [k for k in before if f'"{LEG.parent}"' in k[0] or f'"{LEG.child}"' in k[0]]
+    assert legs and all(np.array_equal(before[k], after[k]) for k in legs)
+    assert [s for s in outcome.FLAGGED_ONLY if outcome.refine_corrects(s, "ACCEPTED")] == list(outcome.ACCEPTABLE)
+    assert not outcome.refine_corrects("roll_flip", "ACCEPTED") and not outcome.refine_corrects("too_long", "ACCEPTED")
+
+
 def test_the_original_take_is_kept_compared_and_restored_after_save_and_reopen(twisted_clip, tmp_path) -> None:
     obj, clean = twisted_clip
     arm = ARM
@@ -436,17 +474,22 @@ def _level(series_values, frames, first, last) -> float:
     return float(np.median(series_values[inside]) - np.median(series_values[outside]))
 
 
-def test_the_plot_shows_the_twist_level_shift_before_and_its_removal_after(twisted_clip) -> None:
+def _plot(obj):
+    """The twist plot of the active row of `obj`'s results, as the overlay would draw it."""
     from twist_refiner import overlay
 
+    with bpy.context.temp_override(object=obj, active_object=obj):
+        return overlay.plot_for(bpy.context)
+
+
+def test_the_plot_shows_the_twist_level_shift_before_and_its_removal_after(twisted_clip) -> None:
     obj, _clean = twisted_clip
     arm = ARM
     first, last, degrees = INJECTED_FOR_REVIEW[arm]
     assert _run(obj, bpy.ops.anim.detect_twist) == {"FINISHED"}
     res = obj.animation_data.action.twist_refiner_results
     res.active_index = next(i for i, iv in enumerate(res.intervals) if iv.bone == arm.parent)
-    with bpy.context.temp_override(object=obj, active_object=obj):
-        plot = overlay.plot_for(bpy.context)
+    plot = _plot(obj)
     assert plot is not None and plot.after_label == "preview" and (plot.first, plot.last) == (first, last)
     frames = plot.before.frames
     assert frames[0] < first - 5 and frames[-1] > last + 5  # the interval with context on both sides
@@ -454,8 +497,7 @@ def test_the_plot_shows_the_twist_level_shift_before_and_its_removal_after(twist
     assert _level(plot.before.child, frames, first, last) == pytest.approx(-degrees, abs=3.0)
     assert abs(_level(plot.after.parent, frames, first, last)) < 3.0  # the preview removes it
     assert _run(obj, bpy.ops.anim.refine_twist) == {"FINISHED"}
-    with bpy.context.temp_override(object=obj, active_object=obj):
-        plot = overlay.plot_for(bpy.context)
+    plot = _plot(obj)
     assert plot.after_label == "after"
     assert _level(plot.before.parent, frames, first, last) == pytest.approx(degrees, abs=3.0)  # the kept original
     assert abs(_level(plot.after.parent, frames, first, last)) < 3.0

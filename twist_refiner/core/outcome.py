@@ -39,7 +39,21 @@ STATUS_PHRASES = {
 """The same statuses as counted in a run's summary ("2 too long to correct")."""
 
 FLAGGED_ONLY = ("too_long", "range_edge", "low_confidence", "roll_flip", "slight", "wandering")
-"""Statuses of intervals Refine Twist cannot or will not correct, whatever the review says."""
+"""Statuses of intervals Refine Twist does not correct unless the review accepts them (ACCEPTABLE)."""
+
+ACCEPTABLE = ("low_confidence", "slight", "wandering")
+"""Flagged-only statuses of intervals with an onset and a return, which bound their offset: accepted in
+the review, Refine Twist corrects them as it does the others. An unreturned jump (too long, at the
+range's edge) or a roll flip has no return to bound it."""
+
+
+def refine_corrects(status: str, state: str) -> bool:
+    """Whether Refine Twist corrects a stored row of `status` under the review `state` (PENDING,
+    ACCEPTED or IGNORED): every row not ignored and not flagged only, and a flagged-only row of an
+    ACCEPTABLE status that the review accepted."""
+    if state == "IGNORED":
+        return False
+    return status not in FLAGGED_ONLY or (state == "ACCEPTED" and status in ACCEPTABLE)
 
 
 @dataclass(frozen=True)
@@ -48,6 +62,12 @@ class Outcome:
 
     status: str
     reason: str
+
+
+def accepted(what: Outcome) -> Outcome:
+    """`what` said of an interval that the review accepted, and so is corrected although the engine would
+    have held it for review."""
+    return Outcome(what.status, f"accepted in the review: {what.reason}")
 
 
 @dataclass(frozen=True)
