@@ -295,8 +295,9 @@ class WindowSession:
             yield at, self.button_at(at)
 
     def scroll(self, space_type: str, clicks: int, region_type: str = "UI") -> None:
-        """Turn the mouse wheel over a region: positive scrolls its content up (shows what is below)."""
-        at = self.region_point(self.region(space_type, region_type), 0.5, 0.5)
+        """Turn the mouse wheel over a region: positive scrolls its content up (shows what is below). At
+        the region's left edge, beside its widgets: over a list the wheel would scroll the list's rows."""
+        at = self.region_point(self.region(space_type, region_type), 0.02, 0.5)
         self.move(at)
         self.xdotool("click", "--repeat", abs(clicks), "--delay", 20, 5 if clicks > 0 else 4)
         self.settle(0.2)

@@ -58,7 +58,7 @@ res = ob.animation_data.action.twist_refiner_results
 result = {"active_index": res.active_index, "frame": bpy.context.scene.frame_current,
           "active_bone": ob.data.bones.active.name if ob.data.bones.active else None,
           "intervals": [{"bone": iv.bone, "frame_start": iv.frame_start, "frame_end": iv.frame_end,
-                         "applied": iv.applied} for iv in res.intervals]}
+                         "applied": iv.applied, "status": iv.status, "state": iv.state} for iv in res.intervals]}
 """
 
 
@@ -162,3 +162,42 @@ def test_detect_pick_refine_undo(session: WindowSession, space: str):
     assert keys(s, ARMATURE) == before, "Ctrl+Z did not bring back the keys from before Refine Twist"
     assert_no_python_errors(s, "Ctrl+Z")
     (s.artifacts / f"{tag}_report.json").write_text(json.dumps({"report": report, "results": found}, indent=1))
+
+
+def test_a_row_held_for_review_accepted_in_the_list_is_corrected_by_refine(session: WindowSession):
+    """With Minimum Confidence at 1 every paired row is only flagged. Picking one, clicking its Accept
+    and then Refine Twist corrects that interval (its parent's keys back to the clean clip's); every
+    other chain keeps its keys exactly."""
+    s, space = session, "GRAPH_EDITOR"
+    s.call(  # set-up: the Graph Editor in place of the 3D Viewport (as the test before leaves it), every row held
+        "areas = [a.type for a in window().screen.areas]\n"
+        "if 'GRAPH_EDITOR' not in areas:\n    set_area_type(areas.index('VIEW_3D'), 'GRAPH_EDITOR')\n"
+        "bpy.context.scene.twist_refiner.min_confidence = 1.0\nresult = None"
+    )
+    s.open_sidebar(space)
+    s.open_tab(space, "Twist")
+    before = keys(s, ARMATURE)
+    s.click(s.find_button(space, "anim.detect_twist(", fx=0.25), settle=1.0)
+    rows = results(s)["intervals"]
+    k = next((k for k, iv in enumerate(rows) if iv["status"] == "LOW_CONFIDENCE"), None)
+    assert k is not None, rows
+    s.click(s.find_button(space, f"anim.twist_interval_select(index={k})", fx=0.25))
+    s.click(s.find_button(space, f"anim.twist_interval_review(index={k}, state='ACCEPTED')", fx=0.3))
+    s.screenshot("held_row_accepted")
+    accepted = results(s)["intervals"][k]
+    assert accepted["state"] == "ACCEPTED", "clicking Accept on a row held for review did not accept it"
+    s.click(s.find_button(space, "anim.refine_twist(", fx=0.6), settle=1.0)
+    s.screenshot("held_row_refined")
+    assert_no_python_errors(s, "Accept and Refine Twist on a held row")
+    after = results(s)["intervals"]
+    (row,) = [iv for iv in after if (iv["bone"], iv["frame_start"]) == (accepted["bone"], accepted["frame_start"])]
+    assert (row["status"], row["state"], row["applied"]) == ("CORRECTED", "ACCEPTED", True), after
+    assert not any(iv["applied"] for iv in after if iv is not row), after
+    refined, clean, held = quaternions(keys(s, ARMATURE)), quaternions(keys(s, CLEAN)), quaternions(before)
+    bone, span = row["bone"], slice(row["frame_start"] - 1, row["frame_end"])  # keys from frame 1
+    assert worst_angle({bone: held[bone][span]}, {bone: clean[bone][span]}, [bone]) > 5.0
+    assert worst_angle({bone: refined[bone][span]}, {bone: clean[bone][span]}, [bone]) < 1.0
+    own = next(e.chain for e in s.errors if e.chain.parent == bone)
+    others = {b for e in s.errors for b in (e.chain.parent, e.chain.child)} - {own.parent, own.child}
+    now = keys(s, ARMATURE)
+    assert others and all(now[key] == before[key] for key in before if key.split('"')[1] in others)
