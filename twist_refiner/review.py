@@ -11,6 +11,7 @@ import bpy
 from bpy.props import EnumProperty, IntProperty
 
 from . import anim_io, checks, original, properties, results
+from .core import outcome
 from .core.text import plural
 
 
@@ -112,7 +113,9 @@ Graph Editor and Dope Sheet"""
 
 
 class ANIM_OT_twist_interval_review(bpy.types.Operator):
-    """Accept (correct it), ignore (leave it) or reset the review of one interval or all"""
+    """Accept (correct it), ignore (leave it) or reset the review of one interval or all. An interval held \
+for review (low confidence, slight and long, level not held) is corrected once accepted; Accept All leaves \
+those as they are"""
 
     bl_idname = "anim.twist_interval_review"
     bl_label = "Review Interval"
@@ -131,12 +134,33 @@ class ANIM_OT_twist_interval_review(bpy.types.Operator):
         if self.index >= len(intervals):
             self.report({"ERROR"}, f"No interval {self.index}: the results hold {len(intervals)}")
             return {"CANCELLED"}
+        if self.index >= 0 and not _may_take(intervals[self.index], self.state):
+            item = intervals[self.index]
+            self.report(
+                {"ERROR"},
+                f"{item.bone} {item.frame_start}-{item.frame_end} cannot be accepted: "
+                f"{outcome.STATUS_LABELS[item.status.lower()].lower()}, nothing bounds its offset",
+            )
+            return {"CANCELLED"}
         targets = list(intervals) if self.index < 0 else [intervals[self.index]]
-        for item in targets:
+        # Accept All takes what Refine Twist corrects anyway: a row held for review is accepted on its own.
+        chosen = [item for item in targets if self.index >= 0 or _may_take(item, self.state, held=False)]
+        for item in chosen:
             item.state = self.state
         label = {"ACCEPTED": "Accepted", "IGNORED": "Ignored", "PENDING": "Reset"}[self.state]
-        self.report({"INFO"}, f"{label} {plural(len(targets), 'interval')}")
+        left = len(targets) - len(chosen)
+        flagged = f"; {left} flagged only left as they were (accept a held one on its own)" if left else ""
+        self.report({"INFO"}, f"{label} {plural(len(chosen), 'interval')}{flagged}")
         return {"FINISHED"}
+
+
+def _may_take(item, state: str, held: bool = True) -> bool:
+    """Whether a stored row may take the review `state`: ACCEPTED only where Refine Twist can then
+    correct it (with `held`, a row held for review too), any other state always."""
+    status = item.status.lower()
+    if state != "ACCEPTED":
+        return True
+    return outcome.refine_corrects(status, state) and (held or status not in outcome.FLAGGED_ONLY)
 
 
 class ANIM_OT_twist_results_clear(bpy.types.Operator):

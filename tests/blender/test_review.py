@@ -118,6 +118,23 @@ def test_accept_and_ignore_all(twisted_clip) -> None:
     assert {iv.state for iv in res.intervals} == {"PENDING"}
 
 
+def test_accept_all_leaves_rows_held_for_review_and_a_row_nothing_bounds_is_not_accepted(twisted_clip) -> None:
+    obj, _clean = twisted_clip
+    bpy.ops.anim.refine_twist(detect_only=True, min_confidence=1.0)
+    res = anim_io.assigned_action(obj)[0].twist_refiner_results
+    assert [iv.status for iv in res.intervals] == ["LOW_CONFIDENCE", "LOW_CONFIDENCE"]
+    assert bpy.ops.anim.twist_interval_review(index=-1, state="ACCEPTED") == {"FINISHED"}
+    assert [iv.state for iv in res.intervals] == ["PENDING", "PENDING"]  # held rows are accepted one by one
+    assert bpy.ops.anim.twist_interval_review(index=1, state="ACCEPTED") == {"FINISHED"}
+    assert [iv.state for iv in res.intervals] == ["PENDING", "ACCEPTED"]
+    res.intervals[0].status = "TOO_LONG"  # an unreturned jump: no return bounds its offset
+    with pytest.raises(RuntimeError, match="cannot be accepted: flagged only: too long, nothing bounds its offset"):
+        bpy.ops.anim.twist_interval_review(index=0, state="ACCEPTED")
+    assert res.intervals[0].state == "PENDING"
+    assert bpy.ops.anim.twist_interval_review(index=0, state="IGNORED") == {"FINISHED"}
+    assert res.intervals[0].state == "IGNORED"
+
+
 def test_clear_removes_results_and_only_the_addons_markers(twisted_clip) -> None:
     obj, _clean = twisted_clip
     scene = bpy.context.scene
