@@ -322,9 +322,8 @@ def _detect(
         target.limits is not None,
         settings.min_confidence,
     )
-    kept = _sample_masks(keep, chain_results, len(timeline))
-    accepted = _sample_masks(accept, chain_results, len(timeline))
-    intervals = refine_bvh.frame_intervals(chain_results, detect_only, bounds, timeline, kept, partial, accepted)
+    kept = _kept_samples(keep, chain_results, len(timeline))
+    intervals = refine_bvh.frame_intervals(chain_results, detect_only, bounds, timeline, kept, partial)
     too_long = rate_advice.too_long_count(chain_results, bounds)
     advice = ""
     if too_long:
@@ -502,14 +501,14 @@ def _original_rotations(obj, action, channels, bones: list[str], keys, limits, t
     return out
 
 
-def _sample_masks(ranges, chains, samples: int) -> dict[Chain, np.ndarray] | None:
-    """Per chain, the samples inside its (first, last) sample `ranges` (None: no ranges given)."""
-    if ranges is None:
+def _kept_samples(keep, chains, samples: int) -> dict[Chain, np.ndarray] | None:
+    """Per chain, the samples inside the ranges to keep (None: the user ignored nothing)."""
+    if keep is None:
         return None
     masks = {}
     for chain in chains:
         mask = np.zeros(samples, bool)
-        for first, last in ranges[chain]:
+        for first, last in keep[chain]:
             mask[first : last + 1] = True
         masks[chain] = mask
     return masks

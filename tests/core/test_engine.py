@@ -798,9 +798,9 @@ def test_a_slight_level_held_over_half_a_second_is_flagged_and_left_alone(seed):
 @pytest.mark.parametrize("seed", [0, 3])
 def test_an_interval_held_for_review_and_accepted_is_corrected_with_the_child_kept(seed):
     # Held for review: a slight 4° level over a second, a 60° level whose return falls 13° short (low
-    # confidence), and a 70° jump that never returns. Accepted in the review, the two paired ones are
-    # corrected as any other interval, the child keeping its global orientation; the unreturned jump
-    # has no return to bound its offset and stays as it is; an interval not accepted stays held.
+    # confidence), and a 70° jump that never returns. Accepted in the review (a range covering half of
+    # the interval or more), the two paired ones are corrected as any other interval, the child keeping
+    # its global orientation; the unreturned jump has no return to bound its offset and stays as it is.
     parent, child = limb_motion(8.0, 120.0, seed=seed)
     n = len(parent)
     offset = np.zeros(n)
@@ -812,7 +812,7 @@ def test_an_interval_held_for_review_and_accepted_is_corrected_with_the_child_ke
     held = {iv.first: (iv.last, iv.held) for iv in refine(bad_p, bad_c).intervals}
     assert held == {100: (219, "slight"), 400: (460, "low_confidence"), 800: (800, "unreturned")}
 
-    result = refine(bad_p, bad_c, accept=[(150, 160), (420, 430), (800, 810)])
+    result = refine(bad_p, bad_c, accept=[(100, 219), (400, 460), (800, 800)])  # the rows the review saw
     found = {iv.first: (iv.last, iv.corrected, iv.held) for iv in result.intervals}
     assert found == {100: (219, True, ""), 400: (460, True, ""), 800: (800, False, "unreturned")}
     assert metrics.error_degrees(result.parent[:300], parent[:300]).max() < 0.5
@@ -821,5 +821,8 @@ def test_an_interval_held_for_review_and_accepted_is_corrected_with_the_child_ke
     kept = metrics.error_degrees(child_global(result.parent, result.child), child_global(bad_p, bad_c))
     assert kept.max() < 1e-6
 
-    only_one = refine(bad_p, bad_c, accept=[(150, 160)])
+    assert [iv.accepted for iv in result.intervals] == [True, True, False]
+
+    # Accepting one leaves the other held, and a range that only touches an interval is not its own.
+    only_one = refine(bad_p, bad_c, accept=[(110, 200), (455, 470)])
     assert {iv.first: iv.held for iv in only_one.intervals} == {100: "", 400: "low_confidence", 800: "unreturned"}

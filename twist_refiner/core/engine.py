@@ -145,6 +145,8 @@ class Interval:
     corrected: bool = True
     held: str = ""
     """Why a flagged interval is not corrected: one of HELD, or "" when it is corrected."""
+    accepted: bool = False
+    """The user accepted it in the review (`refine_chains`' `accept`): no rule holds it for review."""
 
 
 @dataclass
@@ -1056,13 +1058,12 @@ class Correction(NamedTuple):
     interval: Interval
     levels: list[float]
     starts: list[int]
-    accepted: bool = False
-    """The user accepted it in the review (`refine_chains`' `accept`): no rule holds it for review."""
 
 
 def _accepted(first: int, last: int, ranges) -> bool:
-    """Whether samples first..last overlap one of the accepted (first, last) sample `ranges`."""
-    return any(a <= last and first <= b for a, b in ranges)
+    """Whether one of the accepted (first, last) sample `ranges` covers at least half of samples
+    first..last: the interval the review saw, as found again (a touching neighbour is another one)."""
+    return any(2 * (min(last, b) - max(first, a) + 1) >= last - first + 1 for a, b in ranges)
 
 
 def _offset_of(corrections: list[Correction], samples: int) -> np.ndarray:
@@ -1108,7 +1109,7 @@ def _wandering(corrections: list[Correction], offset: np.ndarray, signals: Signa
     counter-twist reading by half its common twist, which is no counter-twist: each step's reading
     counts only beyond that.
     """
-    long = [k for k, c in enumerate(corrections) if c.starts[-1] - c.starts[0] > longest and not c.accepted]
+    long = [k for k, c in enumerate(corrections) if c.starts[-1] - c.starts[0] > longest and not c.interval.accepted]
     if not long:
         return offset, corrections, []
     counter = signals.counter
@@ -1139,7 +1140,8 @@ def _held_across_flips(corrections: list[Correction], flips: list[roll_flip.Span
     if not flips or not corrections:
         return offset, corrections, []
     left = [f for f in flips if not roll_flip.cancels(_left_of(f, offset), f.parent_change)]
-    across = {k for f in left for k, c in enumerate(corrections) if not c.accepted and _holds_across(c, f, ramp)}
+    open_to = [(k, c) for k, c in enumerate(corrections) if not c.interval.accepted]
+    across = {k for f in left for k, c in open_to if _holds_across(c, f, ramp)}
     if not across:
         return offset, corrections, []
     made = [c for k, c in enumerate(corrections) if k not in across]
@@ -1201,7 +1203,7 @@ def _kinematic_offset(
             confidence = 0.0
         interval = _interval(starts[0], starts[-1] - 1, peak, confidence)
         if _accepted(interval.first, interval.last, accept):
-            corrections.append(Correction(interval, levels, starts, accepted=True))
+            corrections.append(Correction(replace(interval, accepted=True), levels, starts))
             continue
         if confidence < floor:
             # Flagged only: the offset as the onset left it, with nothing spread over it.

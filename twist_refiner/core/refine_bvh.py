@@ -169,13 +169,11 @@ def frame_intervals(
     frames: np.ndarray,
     kept: dict[Chain, np.ndarray] | None = None,
     partial: dict | None = None,
-    accepted: dict[Chain, np.ndarray] | None = None,
 ) -> dict[Chain, list[FrameInterval]]:
     """Chain -> the engine's intervals in frame numbers, each with its outcome; both paths use it.
 
     frames[i] is sample i's frame; kept[chain] marks the samples the user did not ignore (None:
-    nothing ignored); partial maps (chain, index) to an outcome already decided (a blend);
-    accepted[chain] marks the samples of the intervals the review accepted (None: none).
+    nothing ignored); partial maps (chain, index) to an outcome already decided (a blend).
     """
     partial = partial or {}
     out = {}
@@ -194,7 +192,7 @@ def frame_intervals(
                 peak=iv.peak,
                 frames=round(float(frames[iv.last])) - round(float(frames[iv.first])) + 1,
             )
-            if iv.corrected and not ignored and accepted is not None and accepted[chain][iv.first : iv.last + 1].any():
+            if iv.accepted and iv.corrected and not ignored:
                 what = outcome.accepted(what)
             rows.append(
                 FrameInterval(
