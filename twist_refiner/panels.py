@@ -63,7 +63,7 @@ def refine_plan(intervals) -> str:
     ignored = sum(iv.state == "IGNORED" for iv in intervals)
     flagged = len(intervals) - len(todo) - ignored
     text = f"Refine Twist corrects {len(todo)} ({accepted} accepted, {len(todo) - accepted} pending)"
-    left = [f"{n} {what}" for n, what in ((ignored, "ignored"), (flagged, "not correctable")) if n]
+    left = [f"{n} {what}" for n, what in ((ignored, "ignored"), (flagged, "flagged only")) if n]
     return text + ("; " + " and ".join(left) + " stay as they are" if left else "")
 
 

@@ -377,7 +377,8 @@ def test_an_interval_held_for_review_and_accepted_is_corrected_the_others_left_a
     res.active_index = index
     assert _plot(obj).after_label == "unchanged"
     assert _run(obj, bpy.ops.anim.twist_interval_review, index=index, state="ACCEPTED") == {"FINISHED"}
-    assert panels.refine_plan(res.intervals).startswith("Refine Twist corrects 1 (1 accepted, 0 pending); 1 not")
+    plan = "Refine Twist corrects 1 (1 accepted, 0 pending); 1 flagged only stay as they are"
+    assert panels.refine_plan(res.intervals) == plan
     plot = _plot(obj)  # the twist plot previews the correction the accepted row will get
     assert plot.after_label == "preview"
     assert abs(_level(plot.after.parent, plot.after.frames, plot.first, plot.last)) < 3.0
