@@ -138,8 +138,9 @@ those as they are"""
             item = intervals[self.index]
             self.report(
                 {"ERROR"},
-                f"{item.bone} {item.frame_start}-{item.frame_end} cannot be accepted: "
-                f"{outcome.STATUS_LABELS[item.status.lower()].lower()}, nothing bounds its offset",
+                f"{item.bone} {item.frame_start}-{item.frame_end} ({outcome.STATUS_LABELS[item.status.lower()]}) "
+                "cannot be accepted: only a row held for low confidence, slight and long or level not held can; "
+                "fix this one by hand",
             )
             return {"CANCELLED"}
         targets = list(intervals) if self.index < 0 else [intervals[self.index]]

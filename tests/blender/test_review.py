@@ -128,7 +128,7 @@ def test_accept_all_leaves_rows_held_for_review_and_a_row_nothing_bounds_is_not_
     assert bpy.ops.anim.twist_interval_review(index=1, state="ACCEPTED") == {"FINISHED"}
     assert [iv.state for iv in res.intervals] == ["PENDING", "ACCEPTED"]
     res.intervals[0].status = "TOO_LONG"  # an unreturned jump: no return bounds its offset
-    with pytest.raises(RuntimeError, match="cannot be accepted: flagged only: too long, nothing bounds its offset"):
+    with pytest.raises(RuntimeError, match=r"\(Flagged only: too long\) cannot be accepted: only a row held for"):
         bpy.ops.anim.twist_interval_review(index=0, state="ACCEPTED")
     assert res.intervals[0].state == "PENDING"
     assert bpy.ops.anim.twist_interval_review(index=0, state="IGNORED") == {"FINISHED"}
