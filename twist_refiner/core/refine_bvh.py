@@ -104,7 +104,7 @@ def _across_hinges(chains: list[Chain]) -> str:
 
 
 def _left_alone(intervals: list[FrameInterval], detect_only: bool) -> str:
-    """ "; 2 left as they were: 1 not correctable (too long), 1 ignored", or "" if none was."""
+    """ "; 2 left as they were: 1 ignored, 1 too long to correct", or "" if none was."""
     counts: dict[str, int] = {}
     for iv in intervals:
         if iv.status != ("to_correct" if detect_only else "corrected"):
