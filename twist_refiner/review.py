@@ -134,18 +134,15 @@ those as they are"""
         if self.index >= len(intervals):
             self.report({"ERROR"}, f"No interval {self.index}: the results hold {len(intervals)}")
             return {"CANCELLED"}
-        if self.index >= 0 and not _may_take(intervals[self.index], self.state):
-            item = intervals[self.index]
-            self.report(
-                {"ERROR"},
-                f"{item.bone} {item.frame_start}-{item.frame_end} ({outcome.STATUS_LABELS[item.status.lower()]}) "
-                "cannot be accepted: only a row held for low confidence, slight and long or level not held can; "
-                "fix this one by hand",
-            )
-            return {"CANCELLED"}
         targets = list(intervals) if self.index < 0 else [intervals[self.index]]
-        # Accept All takes what Refine Twist corrects anyway: a row held for review is accepted on its own.
-        chosen = [item for item in targets if self.index >= 0 or _may_take(item, self.state, held=False)]
+        chosen = targets
+        if self.state == "ACCEPTED" and self.index >= 0:
+            if not outcome.refine_corrects(targets[0].status.lower(), "ACCEPTED"):
+                self.report({"ERROR"}, _not_acceptable(targets[0]))
+                return {"CANCELLED"}
+        elif self.state == "ACCEPTED":
+            # Accept All takes what Refine Twist corrects anyway: a row held for review is accepted on its own.
+            chosen = [item for item in targets if item.status.lower() not in outcome.FLAGGED_ONLY]
         for item in chosen:
             item.state = self.state
         label = {"ACCEPTED": "Accepted", "IGNORED": "Ignored", "PENDING": "Reset"}[self.state]
@@ -155,13 +152,13 @@ those as they are"""
         return {"FINISHED"}
 
 
-def _may_take(item, state: str, held: bool = True) -> bool:
-    """Whether a stored row may take the review `state`: ACCEPTED only where Refine Twist can then
-    correct it (with `held`, a row held for review too), any other state always."""
-    status = item.status.lower()
-    if state != "ACCEPTED":
-        return True
-    return outcome.refine_corrects(status, state) and (held or status not in outcome.FLAGGED_ONLY)
+def _not_acceptable(item) -> str:
+    """Why a stored row Refine Twist could not correct once accepted is not accepted."""
+    held = ", ".join(outcome.STATUS_LABELS[s].removeprefix("Flagged only: ") for s in outcome.ACCEPTABLE)
+    return (
+        f"{item.bone} {item.frame_start}-{item.frame_end} ({outcome.STATUS_LABELS[item.status.lower()]}) cannot be "
+        f"accepted: only a row held for review ({held}) can; fix this one by hand"
+    )
 
 
 class ANIM_OT_twist_results_clear(bpy.types.Operator):
