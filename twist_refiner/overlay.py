@@ -161,6 +161,7 @@ def _preview(obj, channels, chain, geometry, row, scene) -> twist_plot.Series | 
     rows = np.flatnonzero((frames >= row.frame_start) & (frames <= row.frame_end))
     if not rows.size:
         return None
+    span = (int(rows[0]), int(rows[-1]))
     result = engine.refine_chain(
         keys.parent,
         keys.child,
@@ -169,12 +170,12 @@ def _preview(obj, channels, chain, geometry, row, scene) -> twist_plot.Series | 
         settings=engine.RefineSettings(
             settings.threshold, settings.estimator.lower(), settings.max_interval, settings.min_confidence
         ),
-        keep=[(int(rows[0]), int(rows[-1]))],
+        keep=[span],
         middle=keys.middle,
         above=keys.above,
-        accept=[(int(rows[0]), int(rows[-1]))] if row.state == "ACCEPTED" else (),
+        accept=[span] if row.state == "ACCEPTED" else (),
     )
-    share = weights(len(frames), [Span(int(rows[0]), int(rows[-1]), row.strength, row.ease)])
+    share = weights(len(frames), [Span(*span, row.strength, row.ease)])
     new_parent, new_child = engine.add_twist(
         keys.parent, keys.child, geometry, -np.radians(result.offset) * share, keys.middle
     )

@@ -294,7 +294,7 @@ def _detect(
     # Sparse keys are further apart than a frame: the threshold is per second, so scale it.
     sample_rate = fps / float(np.median(np.diff(timeline)))
     keep = _kept_ranges(target.action, timeline, used)
-    accept = _accepted_ranges(target.action, timeline, used)
+    accept = _reviewed_samples(target.action, timeline, used, "ACCEPTED")
     if progress is not None:
         progress(0, len(used))
     try:
@@ -341,22 +341,18 @@ def _detect(
     return _Detection(current, intervals, advice)
 
 
+def _reviewed_samples(action: bpy.types.Action, timeline: np.ndarray, chains: list[Chain], state: str):
+    """Per chain, the sample ranges of the intervals the review gave `state`, or None if none has it."""
+    reviewed = results.reviewed_ranges(action, state)
+    if not reviewed:
+        return None
+    return {c: _sample_ranges(timeline, reviewed.get((c.parent, c.child), [])) for c in chains}
+
+
 def _kept_ranges(action: bpy.types.Action, timeline: np.ndarray, chains: list[Chain]):
     """Per chain, the sample ranges the engine may correct (all but the ignored), or None."""
-    ignored = results.reviewed_ranges(action, "IGNORED")
-    if not ignored:
-        return None
-    return {
-        c: _complement(len(timeline), _sample_ranges(timeline, ignored.get((c.parent, c.child), []))) for c in chains
-    }
-
-
-def _accepted_ranges(action: bpy.types.Action, timeline: np.ndarray, chains: list[Chain]):
-    """Per chain, the sample ranges of the intervals the review accepted, or None."""
-    accepted = results.reviewed_ranges(action, "ACCEPTED")
-    if not accepted:
-        return None
-    return {c: _sample_ranges(timeline, accepted.get((c.parent, c.child), [])) for c in chains}
+    ignored = _reviewed_samples(action, timeline, chains, "IGNORED")
+    return None if ignored is None else {c: _complement(len(timeline), r) for c, r in ignored.items()}
 
 
 def _plan_writes(samples: _Samples, current: dict[str, np.ndarray], warn: Warn) -> list[action_data.BoneWrite]:
