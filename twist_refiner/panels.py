@@ -37,7 +37,7 @@ def row_icon(item) -> str:
     status = item.status.lower()
     if item.state == "IGNORED" or status == "ignored":
         return "CANCEL"
-    if status in outcome.FLAGGED_ONLY and not outcome.refine_corrects(status, item.state):
+    if not outcome.refine_corrects(status, item.state):  # ignored rows are answered above
         return "ERROR"
     if status == "blended":
         return "MOD_OPACITY"
