@@ -19,7 +19,7 @@ import bpy
 import numpy as np
 
 from . import action_data, anim_io, checks, original, overrides, results, rig, rig_chains
-from .core import blend, engine, outcome, rate_advice, refine_bvh
+from .core import blend, decisions, engine, outcome, rate_advice, refine_bvh
 from .core import quaternion as Q
 from .core.chain_forms import FormChoice, choose_forms
 from .core.chains import ALL_SPAN_ROTATING, Chain, ChainDetection, skip_note, without_rotating_between
@@ -99,12 +99,14 @@ def refine_object(
     report: Callable[[set[str], str], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
     candidates: list[Chain] | None = None,
+    review: decisions.Decisions | None = None,
 ) -> RefineSummary:
     """Detect (and unless `detect_only`, remove) twist errors in `obj`'s assigned action.
 
     `scene` gives the frame rate and ranges. chains: None for the armature's chain set; an
     automatic set takes, per limb with a hinge, the form the action supports (`chain_forms`).
     candidates: that chain set (`rig_chains.chains_for_object(obj)`), if the caller has made it.
+    review: frame ranges accepted and ignored beside the review stored with the action (a review file).
     Intervals below `settings.min_confidence` are flagged, not corrected (the engine's floor); a
     stored interval's Strength below 1 corrects it in part. With `keep_original`, the first run
     that changes keys keeps a copy of the action as it was (see `original`). Raises a TwistError
@@ -125,7 +127,7 @@ def refine_object(
     samples = _samples(target, _usable_chains(target, detect_only, warn, warnings), detect_only, warn)
     if automatic:
         samples = _in_chosen_forms(samples, choose_forms(samples.chains, samples.geometries, samples.rotations))
-    found = _detect(target, samples, scene, settings, detect_only, progress, warn)
+    found = _detect(target, samples, scene, settings, detect_only, progress, warn, review)
     bones_changed: list[str] = []
     if not detect_only:
         writes = _plan_writes(samples, found.current, warn)
@@ -287,14 +289,18 @@ def _detect(
     detect_only: bool,
     progress: Callable[[int, int], None] | None,
     warn: Warn,
+    review: decisions.Decisions | None,
 ) -> _Detection:
     """Run the engine on every usable chain, blend the partial corrections, classify what it found."""
     timeline, used = samples.timeline, samples.chains
     fps = scene_fps(scene)
     # Sparse keys are further apart than a frame: the threshold is per second, so scale it.
     sample_rate = fps / float(np.median(np.diff(timeline)))
-    keep = _kept_ranges(target.action, timeline, used)
-    accept = _reviewed_samples(target.action, timeline, used, "ACCEPTED")
+    given = review or decisions.Decisions()
+    keep = decisions.kept_ranges(
+        _reviewed_samples(target.action, timeline, used, "IGNORED", given.ignore), len(timeline)
+    )
+    accept = _reviewed_samples(target.action, timeline, used, "ACCEPTED", given.accept)
     if progress is not None:
         progress(0, len(used))
     try:
@@ -322,7 +328,7 @@ def _detect(
         target.limits is not None,
         settings.min_confidence,
     )
-    kept = _kept_samples(keep, chain_results, len(timeline))
+    kept = decisions.kept_samples(keep, chain_results, len(timeline))
     intervals = refine_bvh.frame_intervals(chain_results, detect_only, bounds, timeline, kept, partial)
     too_long = rate_advice.too_long_count(chain_results, bounds)
     advice = ""
@@ -341,18 +347,15 @@ def _detect(
     return _Detection(current, intervals, advice)
 
 
-def _reviewed_samples(action: bpy.types.Action, timeline: np.ndarray, chains: list[Chain], state: str):
-    """Per chain, the sample ranges of the intervals the review gave `state`, or None if none has it."""
-    reviewed = results.reviewed_ranges(action, state)
-    if not reviewed:
-        return None
-    return {c: _sample_ranges(timeline, reviewed.get((c.parent, c.child), [])) for c in chains}
-
-
-def _kept_ranges(action: bpy.types.Action, timeline: np.ndarray, chains: list[Chain]):
-    """Per chain, the sample ranges the engine may correct (all but the ignored), or None."""
-    ignored = _reviewed_samples(action, timeline, chains, "IGNORED")
-    return None if ignored is None else {c: _complement(len(timeline), r) for c, r in ignored.items()}
+def _reviewed_samples(
+    action, timeline: np.ndarray, chains: list[Chain], state: str, extra: dict[str, decisions.FrameRanges]
+):
+    """Per chain, the sample ranges of the intervals the review gave `state` (stored with the action,
+    and `extra`: parent bone -> frame ranges a review file gives), or None if none has it."""
+    stored = results.reviewed_ranges(action, state)
+    return decisions.per_chain(
+        chains, timeline, lambda c: stored.get((c.parent, c.child), []) + extra.get(c.parent, [])
+    )
 
 
 def _plan_writes(samples: _Samples, current: dict[str, np.ndarray], warn: Warn) -> list[action_data.BoneWrite]:
@@ -418,29 +421,6 @@ def _frame_limits(scene: bpy.types.Scene, frame_range: str) -> tuple[float, floa
     raise RefineError(f"Unknown frame range {frame_range!r}; use one of {', '.join(FRAME_RANGES)}")
 
 
-def _sample_ranges(timeline: np.ndarray, frame_ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
-    """Scene frame ranges -> inclusive sample index ranges on `timeline`."""
-    out = []
-    for start, end in frame_ranges:
-        first = int(np.searchsorted(timeline, start - 0.5))
-        last = int(np.searchsorted(timeline, end + 0.5)) - 1
-        if last >= first:
-            out.append((first, last))
-    return out
-
-
-def _complement(samples: int, ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
-    """The sample ranges of 0..samples-1 not covered by `ranges` (inclusive pairs)."""
-    out, start = [], 0
-    for first, last in sorted(ranges):
-        if first > start:
-            out.append((start, first - 1))
-        start = max(start, last + 1)
-    if start < samples:
-        out.append((start, samples - 1))
-    return out
-
-
 def _partial_corrections(chain_results, timeline: np.ndarray, action, detect_only: bool):
     """Where the stored review gives a corrected interval a Strength below 1: that share of its
     offset. Returns (chain -> spans for `blend.weights`, (chain, interval index) -> its outcome)."""
@@ -495,19 +475,6 @@ def _original_rotations(obj, action, channels, bones: list[str], keys, limits, t
             return None
         out[name] = bk.quaternions() if np.array_equal(bk.frames, timeline) else bk.sample(timeline)
     return out
-
-
-def _kept_samples(keep, chains, samples: int) -> dict[Chain, np.ndarray] | None:
-    """Per chain, the samples inside the ranges to keep (None: the user ignored nothing)."""
-    if keep is None:
-        return None
-    masks = {}
-    for chain in chains:
-        mask = np.zeros(samples, bool)
-        for first, last in keep[chain]:
-            mask[first : last + 1] = True
-        masks[chain] = mask
-    return masks
 
 
 def _once_each(chains: list[Chain], warn: Warn) -> list[Chain]:

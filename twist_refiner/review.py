@@ -138,7 +138,9 @@ those as they are"""
         chosen = targets
         if self.state == "ACCEPTED" and self.index >= 0:
             if not outcome.refine_corrects(targets[0].status.lower(), "ACCEPTED"):
-                self.report({"ERROR"}, _not_acceptable(targets[0]))
+                item = targets[0]
+                where = f"{item.bone} {item.frame_start}-{item.frame_end}"
+                self.report({"ERROR"}, outcome.not_acceptable(where, item.status.lower()))
                 return {"CANCELLED"}
         elif self.state == "ACCEPTED":
             # Accept All takes what Refine Twist corrects anyway: a row held for review is accepted on its own.
@@ -150,15 +152,6 @@ those as they are"""
         flagged = f"; {left} flagged only left as they were (accept a held one on its own)" if left else ""
         self.report({"INFO"}, f"{label} {plural(len(chosen), 'interval')}{flagged}")
         return {"FINISHED"}
-
-
-def _not_acceptable(item) -> str:
-    """Why a stored row Refine Twist could not correct once accepted is not accepted."""
-    held = ", ".join(outcome.STATUS_LABELS[s].removeprefix("Flagged only: ") for s in outcome.ACCEPTABLE)
-    return (
-        f"{item.bone} {item.frame_start}-{item.frame_end} ({outcome.STATUS_LABELS[item.status.lower()]}) cannot be "
-        f"accepted: only a row held for review ({held}) can; fix this one by hand"
-    )
 
 
 class ANIM_OT_twist_results_clear(bpy.types.Operator):

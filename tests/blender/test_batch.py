@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from tests.blender.helpers import REPO, SCRIPT, run_batch
-from tests.core.helpers import digest, motion_tokens
+from tests.core.helpers import REVIEWED_WALK, digest, motion_tokens, reviewed_walk_file
 from twist_refiner.core import bvh as B
 from twist_refiner.core import bvh_import, engine, sample, synthetic
 from twist_refiner.core import quaternion as Q
@@ -385,6 +385,45 @@ def test_blend_round_trip_keeps_the_scene_and_runs_no_scripts(import_bvh, tmp_pa
         err = np.degrees(Q.angle_between(refined[name], truth[name]))
         assert err[mask].max() < 1.0, name
         assert err[~mask].max() < 0.01, name
+
+
+def test_a_review_file_is_carried_out_on_a_blend_through_blender(import_bvh, tmp_path):
+    clean, _twisted = reviewed_walk_file(tmp_path / "walk.bvh")
+    arm = import_bvh(tmp_path / "walk.bvh")
+    name = arm.name
+    src = tmp_path / "walk.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(src), copy=True)
+    (held, *held_frames, _), (clear, *clear_frames, _) = REVIEWED_WALK["held"], REVIEWED_WALK["clear"]
+    review = tmp_path / "review.json"
+    review.write_text(
+        json.dumps(
+            [
+                {"file": str(src), "object": name, "bone": held, "first_frame": held_frames[0],
+                 "last_frame": held_frames[1], "decision": "accept"},
+                {"file": str(src), "bone": clear, "first_frame": clear_frames[0], "last_frame": clear_frames[1],
+                 "decision": "ignore"},
+            ]
+        )
+    )  # fmt: skip
+    names = [j.name for j in clean.joints]
+    before = pose_quaternions(arm, names)
+    out_dir, report = tmp_path / "out", tmp_path / "r.json"
+
+    result = run_batch(src, "--output", out_dir, "--report", report, "--review", review)
+    assert result.returncode == 0, result.stdout + result.stderr
+    (record,) = json.loads(report.read_text())["files"]
+    found = {iv["bone"]: iv for iv in record["intervals"]}
+    assert found[held]["status"] == "corrected" and found[held]["reason"].startswith("accepted in the review")
+    assert found[clear]["status"] == "ignored" and record["warnings"] == []
+
+    bpy.ops.wm.open_mainfile(filepath=str(out_dir / "walk.blend"), load_ui=False, use_scripts=False)
+    refined = pose_quaternions(bpy.data.objects[name], names)
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    B.write(tmp_path / "clean.bvh", clean)
+    truth = pose_quaternions(import_bvh(tmp_path / "clean.bvh"), names)
+    assert np.degrees(Q.angle_between(refined[held], truth[held])).max() < 0.01  # the accepted offset removed
+    for bone in (clear, "RightLeg"):  # the ignored row's keys as they were
+        assert np.degrees(Q.angle_between(refined[bone], before[bone])).max() < 1e-6, bone
 
 
 def test_blend_with_one_armature_that_cannot_be_refined(import_bvh, tmp_path):

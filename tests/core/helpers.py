@@ -9,6 +9,7 @@ armatures.
 
 from __future__ import annotations
 
+import copy
 import ctypes
 import hashlib
 from dataclasses import dataclass, field
@@ -19,7 +20,8 @@ import numpy as np
 from twist_refiner.core import bvh as B
 from twist_refiner.core import engine, sample, synthetic
 from twist_refiner.core import quaternion as Q
-from twist_refiner.core.chains import Chain
+from twist_refiner.core.bvh_import import joint_geometry
+from twist_refiner.core.chains import Chain, detect_chains
 
 # --- Files ---------------------------------------------------------------------------------
 
@@ -30,6 +32,31 @@ def twisted_walk_file(path: Path, seed: int = 0) -> Path:
     twisted, _errors, columns = sample.with_twist_errors(clean, np.random.default_rng(seed))
     B.write(path, twisted, columns)
     return path
+
+
+REVIEWED_WALK = {"held": ("LeftArm", 101, 200, 4.0), "clear": ("RightUpLeg", 251, 260, 40.0)}
+"""The errors of `reviewed_walk_file`: bone, first and last frame (counted from 1), degrees."""
+
+
+def reviewed_walk_file(path: Path) -> tuple[B.BVH, B.BVH]:
+    """The sample walk with two errors, written to `path`: a 4° offset on the left upper arm for
+    100 frames, which a default run holds for review (slight and long), and a 40° one on the right
+    thigh for 10 frames, which it corrects. Returns (clean, twisted)."""
+    clean = sample.walk(seconds=3.0, seed=0)
+    twisted = copy.deepcopy(clean)
+    chains = {c.parent: c for c in detect_chains(B.bone_records(clean)).chains}
+    for bone, first, last, degrees in REVIEWED_WALK.values():
+        chain = chains[bone]
+        parent, child = twisted.index(chain.parent), twisted.index(chain.child)
+        offset = np.zeros(clean.frame_count)
+        offset[first - 1 : last] = np.radians(degrees)
+        p, c = engine.add_twist(
+            twisted.local_rotations(parent), twisted.local_rotations(child), joint_geometry(clean, chain), offset
+        )
+        twisted.set_local_rotations(parent, p)
+        twisted.set_local_rotations(child, c)
+    B.write(path, twisted)
+    return clean, twisted
 
 
 HINGE_EVENT = ("05_13", "RightArm", 434, 444)

@@ -56,6 +56,16 @@ def refine_corrects(status: str, state: str) -> bool:
     return status not in FLAGGED_ONLY or (state == "ACCEPTED" and status in ACCEPTABLE)
 
 
+def not_acceptable(where: str, status: str) -> str:
+    """Why a row of `status` at `where` ("RightArm 434-490") is not accepted: Refine Twist could not
+    correct it (it is not ACCEPTABLE); the panel and a review file say it alike."""
+    held = ", ".join(STATUS_LABELS[s].removeprefix("Flagged only: ") for s in ACCEPTABLE)
+    return (
+        f"{where} ({STATUS_LABELS.get(status, status)}) cannot be accepted: only a row held for review ({held}) "
+        "can; fix this one by hand"
+    )
+
+
 @dataclass(frozen=True)
 class Outcome:
     """An interval's status (a key of STATUS_LABELS) and why, for the user."""

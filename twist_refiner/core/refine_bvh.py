@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import bvh as B
-from . import engine, outcome, rate_advice
+from . import decisions, engine, outcome, rate_advice
 from . import quaternion as Q
 from .bvh_import import ImportedRig, chain_geometry, import_rig, pose_rotations
 from .chain_forms import choose_forms
@@ -221,13 +221,15 @@ def refine_bvh(
     name: str = "clip",
     rig: ImportedRig | None = None,
     candidates: list[Chain] | None = None,
+    review: decisions.Decisions | None = None,
 ) -> BVHRefinement:
     """Detect (and unless `detect_only`, remove) twist errors in `clip`; `clip` itself is not changed.
 
     settings: None for the defaults. chains: None for automatic detection, each limb with a
     hinge taking the form this clip's rotations support (`chain_forms`). name: what the
     messages call the armature (the importer names it after the file). rig: `import_rig(clip)` and
-    candidates: `detected_chains(clip, rig)`, if the caller has made them already. Raises RefineError (or
+    candidates: `detected_chains(clip, rig)`, if the caller has made them already. review: frame
+    ranges accepted and ignored per chain parent bone (a review file's, `pipeline.review`). Raises RefineError (or
     bvh.BVHError for a joint without three rotation channels) with a message for the user.
     """
     t0 = time.perf_counter()
@@ -248,8 +250,16 @@ def refine_bvh(
     if automatic:
         used = choose_forms(used, geometries, rotations).chains
     fps = clip.fps
+    timeline = np.arange(clip.frame_count) + FIRST_FRAME
+    review = review or decisions.Decisions()
+    keep = decisions.kept_ranges(
+        decisions.per_chain(used, timeline, lambda c: review.ignore.get(c.parent, [])), clip.frame_count
+    )
+    accept = decisions.per_chain(used, timeline, lambda c: review.accept.get(c.parent, []))
     try:
-        current, results = engine.refine_chains(rotations, used, geometries, fps=fps, settings=settings)
+        current, results = engine.refine_chains(
+            rotations, used, geometries, fps=fps, settings=settings, keep=keep, accept=accept
+        )
     except ValueError as exc:
         raise RefineError(str(exc)) from None
     bounds = outcome.Limits(
@@ -260,7 +270,8 @@ def refine_bvh(
         False,
         settings.min_confidence,
     )
-    intervals = frame_intervals(results, detect_only, bounds, np.arange(clip.frame_count) + FIRST_FRAME)
+    kept = decisions.kept_samples(keep, results, clip.frame_count)
+    intervals = frame_intervals(results, detect_only, bounds, timeline, kept)
     too_long = rate_advice.too_long_count(results, bounds)
     if too_long:  # the rate is the file's own Frame Time: no other rate to try
         warnings.append(rate_advice.advice_at_file_rate(too_long, bounds))

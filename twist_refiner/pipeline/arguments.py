@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ..core import engine
 from ..core.chains import Chain
-from . import files, report
+from . import files, report, review_file
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 PROG = "twist_refiner/batch.py"
@@ -78,6 +78,13 @@ def build_parser(prog: str = PROG, worker_noun: str = "Blender processes") -> ar
         metavar="auto|FILE.json",
         help='"auto" (default: detected from bone names, or the chains stored with the armature) or a JSON '
         'file: [{"parent": "LeftArm", "child": "LeftForeArm", "grandchild": "LeftHand"}, ...]',
+    )
+    parser.add_argument(
+        "--review",
+        metavar="FILE.json",
+        help='decisions taken on an earlier report: [{"file": "takes/05_13.bvh", "bone": "RightArm", '
+        '"first_frame": 434, "last_frame": 490, "decision": "accept"}, ...]; "accept" corrects a row held for '
+        'review, "ignore" leaves a row as it was; an optional "object" names the armature',
     )
     parser.add_argument(
         "--detect-only", action="store_true", help="only flag intervals: write the report, no output files"
@@ -158,6 +165,8 @@ class Options:
     detect_only: bool
     overwrite: bool
     bvh_through_blender: bool = False
+    review: tuple[review_file.Entry, ...] = ()
+    """The review file's decisions (`--review`), for every file of the run."""
 
     @property
     def settings(self) -> engine.RefineSettings:
@@ -166,12 +175,19 @@ class Options:
     def to_json(self) -> dict:
         data = dataclasses.asdict(self)
         data["chains"] = None if self.chains is None else [report.chain_to_json(c) for c in self.chains]
+        data["review"] = [e.to_json() for e in self.review]
         return data
 
     @classmethod
     def from_json(cls, data: dict) -> Options:
         chains = data["chains"]
-        return cls(**{**data, "chains": None if chains is None else [report.chain_from_json(c) for c in chains]})
+        return cls(
+            **{
+                **data,
+                "chains": None if chains is None else [report.chain_from_json(c) for c in chains],
+                "review": review_file.from_json(data.get("review", [])),
+            }
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -217,6 +233,10 @@ def validate(args: argparse.Namespace) -> Request:
         except ValueError as exc:
             raise UsageError(f"{option}: {exc}") from None
     chains = None if args.chains == "auto" else load_chains(args.chains)
+    try:
+        review = () if args.review is None else review_file.load(args.review)
+    except review_file.ReviewFileError as exc:
+        raise UsageError(f"--review: {exc}") from None
     output_dir = Path(args.output)
     problem = files.folder_problem(output_dir)
     if problem:
@@ -234,6 +254,7 @@ def validate(args: argparse.Namespace) -> Request:
         args.detect_only,
         args.overwrite,
         args.bvh_through_blender,
+        review,
     )
     return Request(
         list(args.inputs), output_dir, args.recursive, args.jobs, args.report, options, args.scheduler, args.timeout

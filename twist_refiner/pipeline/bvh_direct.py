@@ -17,7 +17,7 @@ from pathlib import Path
 from ..core import bvh as core_bvh
 from ..core import refine_bvh
 from ..core.bvh_import import import_rig
-from . import steps
+from . import review_file, steps
 from .arguments import Options
 from .files import FileError, Item
 from .report import ArmatureRecord, FileRecord, IntervalRecord
@@ -87,6 +87,7 @@ def refine_file(item: Item, options: Options, record: FileRecord) -> None:
         entry.skipped = steps.NO_CHAINS
         raise FileError(f'no armature could be refined ("{name}": {entry.skipped})')
     entry.chains = chains
+    decided = review_file.for_armature(options.review, item.input, name)
     try:
         result = refine_bvh.refine_bvh(
             clip,
@@ -96,6 +97,7 @@ def refine_file(item: Item, options: Options, record: FileRecord) -> None:
             name=name,
             rig=rig,
             candidates=chains,
+            review=review_file.decisions(decided),
         )
     except (refine_bvh.RefineError, core_bvh.BVHError) as exc:
         raise FileError(f'"{name}": {exc}') from None
@@ -104,7 +106,7 @@ def refine_file(item: Item, options: Options, record: FileRecord) -> None:
     entry.bones_changed = list(result.bones_changed)
     entry.message = result.message
     record.intervals += entry.intervals
-    record.warnings += [f'"{name}": {w}' for w in result.warnings]
+    record.warnings += [f'"{name}": {w}' for w in result.warnings + review_file.unmet(decided, entry.intervals)]
     record.counts.frames = clip.frame_count
     steps.count(record, options.detect_only)
     record.seconds.engine = time.perf_counter() - t0

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import NoReturn
 
-from . import arguments, files, launch, pool, progress, report, steps
+from . import arguments, files, launch, pool, progress, report, review_file, steps
 from .arguments import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, Options
 
 
@@ -95,6 +95,9 @@ def _run(argv: list[str], prog: str, backend: Backend, early: launch.Early | Non
                 "no .bvh, .fbx or .blend files found in the inputs"
                 + ("" if request.recursive else " (sub-folders need --recursive)")
             )
+        stray = review_file.not_among_inputs(request.options.review, [it.input for it in items])
+        if stray:
+            raise arguments.UsageError(f"--review: {stray}")
         client = None
         if request.scheduler:
             from . import cluster  # imports the optional `distributed` package

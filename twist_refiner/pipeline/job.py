@@ -12,7 +12,7 @@ import bpy
 from .. import action_data, anim_io, refine, rig_chains
 from ..core import bvh as core_bvh
 from ..errors import TwistError
-from . import bvh_direct, formats, steps
+from . import bvh_direct, formats, review_file, steps
 from .arguments import Options
 from .files import FileError, Item
 from .report import ArmatureRecord, FileRecord, IntervalRecord
@@ -66,6 +66,7 @@ def _refine_armatures(
         entry.chains = chains
         if clip is not None and not options.detect_only:
             before = formats.read_rotations(obj, formats.bvh_joint_bones(obj, clip))
+        decided = review_file.for_armature(options.review, record.input, obj.name)
         try:
             summary = refine.refine_object(
                 obj,
@@ -75,6 +76,7 @@ def _refine_armatures(
                 frame_range="ACTION",
                 detect_only=options.detect_only,
                 candidates=own,
+                review=review_file.decisions(decided),
             )
         except TwistError as exc:
             if len(armatures) == 1:
@@ -88,7 +90,9 @@ def _refine_armatures(
         entry.bones_changed = list(summary.bones_changed)
         entry.message = summary.message
         record.intervals += entry.intervals
-        record.warnings += [f'"{obj.name}": {w}' for w in summary.warnings]
+        record.warnings += [
+            f'"{obj.name}": {w}' for w in summary.warnings + review_file.unmet(decided, entry.intervals)
+        ]
         record.counts.frames = max(record.counts.frames, _frame_count(clip, action))
         refined.append(formats.Refined(obj, summary))
     if not refined:
