@@ -12,6 +12,8 @@ from __future__ import annotations
 import copy
 import ctypes
 import hashlib
+import subprocess
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,6 +34,17 @@ def twisted_walk_file(path: Path, seed: int = 0) -> Path:
     twisted, _errors, columns = sample.with_twist_errors(clean, np.random.default_rng(seed))
     B.write(path, twisted, columns)
     return path
+
+
+def console(*args, timeout: float = 300) -> subprocess.CompletedProcess:
+    """The `twist-refiner` console command as a user runs it, in its own process."""
+    return subprocess.run(
+        [sys.executable, "-m", "twist_refiner.pipeline.cli", *map(str, args)],
+        cwd=Path(__file__).resolve().parents[2],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 REVIEWED_WALK = {"held": ("LeftArm", 101, 200, 4.0), "clear": ("RightUpLeg", 251, 260, 40.0)}

@@ -5,30 +5,14 @@ twist (CMU's elbow and knee), direct where it does; the console command's defaul
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 
-from tests.core.helpers import HINGE_EVENT, hinge_event_outcome, twisted_walk_file
+from tests.core.helpers import HINGE_EVENT, console, hinge_event_outcome, twisted_walk_file
 from twist_refiner.core import bvh as B
 from twist_refiner.core import quaternion as Q
 from twist_refiner.core import refine_bvh, sample
 from twist_refiner.core.chains import Chain
-
-REPO = Path(__file__).resolve().parents[2]
-
-
-def console(*args) -> subprocess.CompletedProcess:
-    """The `twist-refiner` console command as a user runs it."""
-    return subprocess.run(
-        [sys.executable, "-m", "twist_refiner.pipeline.cli", *map(str, args)],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
 
 
 def chains_of(clip: B.BVH) -> list[Chain]:

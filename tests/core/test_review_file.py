@@ -4,30 +4,15 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.core.helpers import REVIEWED_WALK, reviewed_walk_file
+from tests.core.helpers import REVIEWED_WALK, console, reviewed_walk_file
 from twist_refiner.core import bvh as B
 from twist_refiner.core import quaternion as Q
 from twist_refiner.pipeline import arguments
-
-REPO = Path(__file__).resolve().parents[2]
-
-
-def command(*args) -> subprocess.CompletedProcess:
-    """The console command as a user runs it, in its own process."""
-    return subprocess.run(
-        [sys.executable, "-m", "twist_refiner.pipeline.cli", *map(str, args)],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
 
 
 def decision(src: Path, role: str, what: str) -> dict:
@@ -44,7 +29,7 @@ def test_a_review_file_corrects_a_held_row_and_leaves_an_ignored_one_as_it_was(t
     src = tmp_path / "walk.bvh"
     clean, twisted = reviewed_walk_file(src)
     held, clear = REVIEWED_WALK["held"][0], REVIEWED_WALK["clear"][0]
-    first = command(src, "--output", tmp_path / "first", "--report", tmp_path / "first.json")
+    first = console(src, "--output", tmp_path / "first", "--report", tmp_path / "first.json")
     assert first.returncode == 0, first.stderr
     assert rows(tmp_path / "first.json")[held]["status"] == "slight"  # held for review
     assert rows(tmp_path / "first.json")[clear]["status"] == "corrected"
@@ -54,7 +39,7 @@ def test_a_review_file_corrects_a_held_row_and_leaves_an_ignored_one_as_it_was(t
     review.write_text(
         json.dumps({"review": [decision(src, "held", "accept"), decision(src, "clear", "ignore"), unmatched]})
     )
-    done = command(src, "--output", tmp_path / "out", "--report", tmp_path / "r.json", "--review", review)
+    done = console(src, "--output", tmp_path / "out", "--report", tmp_path / "r.json", "--review", review)
     assert done.returncode == 0, done.stderr
     found = rows(tmp_path / "r.json")
     assert found[held]["status"] == "corrected" and found[held]["reason"].startswith("accepted in the review")
@@ -77,7 +62,7 @@ def test_a_row_a_review_cannot_accept_is_said_and_left_as_it_was(tmp_path):
     review = tmp_path / "review.json"
     review.write_text(json.dumps([decision(src, "held", "accept")]))
     # Longer than --max-interval, the arm's offset is two unreturned jumps: nothing bounds it.
-    done = command(
+    done = console(
         src, "--output", tmp_path / "out", "--report", tmp_path / "r.json", "--review", review, "--max-interval", "0.5"
     )
     assert done.returncode == 0, done.stderr
@@ -115,7 +100,7 @@ def test_bad_review_files_are_refused_before_any_file_is_read(tmp_path, entries,
     reviewed_walk_file(src)
     review = tmp_path / "review.json"
     review.write_text(entries.replace('"walk.bvh"', json.dumps(str(src))).replace('"other.bvh"', '"/nowhere/x.bvh"'))
-    done = command(src, "--output", tmp_path / "out", "--review", review)
+    done = console(src, "--output", tmp_path / "out", "--review", review)
     assert done.returncode == arguments.EXIT_USAGE
     assert "--review" in done.stderr and message in done.stderr
     assert not (tmp_path / "out").exists()

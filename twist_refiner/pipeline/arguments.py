@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import re
 import sys
 from pathlib import Path
@@ -119,14 +118,9 @@ def load_chains(path: str) -> list[Chain]:
     `middle` lists the bones between parent and child for a chain across a hinge, `above` the bones
     above the parent in its split limb segment (Daz's lShldrBend above lShldrTwist), root-first."""
     try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except (OSError, ValueError) as exc:
-        raise UsageError(f"cannot read chains file {path}: {exc}") from None
-    if isinstance(data, dict):
-        data = data.get("chains")
-    if not isinstance(data, list) or not data:
-        raise UsageError(f"{path}: expected a non-empty list of chains")
+        data = files.json_list(path, "chains", "chains")
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     chains: list[Chain] = []
     for i, item in enumerate(data):
         if (

@@ -82,6 +82,21 @@ def _input_pairs(path: Path, output_dir: Path, recursive: bool) -> list[tuple[Pa
     return [(p, output_dir / p.relative_to(path)) for p in found]
 
 
+def json_list(path: str, key: str, noun: str) -> list:
+    """The non-empty list a JSON file holds, as it is or under `key` ({"chains": [...]}); ValueError
+    with the reason, naming the file as a `key` file and its items as `noun`, when it holds none."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"cannot read {key} file {path}: {exc}") from None
+    if isinstance(data, dict):
+        data = data.get(key)
+    if not isinstance(data, list) or not data:
+        raise ValueError(f'{path}: expected a non-empty list of {noun} (or {{"{key}": [...]}})')
+    return data
+
+
 def folder_problem(folder: Path) -> str | None:
     """Why `folder` cannot be (or be made) a folder to write in, found without creating it."""
     if folder.exists():

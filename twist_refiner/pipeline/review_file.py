@@ -10,12 +10,12 @@ says which decisions it could not carry out.
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..core import outcome
 from ..core.decisions import Decisions
+from . import files
 
 DECISIONS = ("accept", "ignore")
 MET = {"accept": ("corrected", "to_correct"), "ignore": ("ignored",)}
@@ -49,14 +49,9 @@ def load(path: str) -> tuple[Entry, ...]:
     """The entries of a review file: a list (or {"review": list}) of {file, bone, first_frame,
     last_frame, decision[, object]}; `file` paths relative to the current folder, as inputs are."""
     try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except (OSError, ValueError) as exc:
-        raise ReviewFileError(f"cannot read review file {path}: {exc}") from None
-    if isinstance(data, dict):
-        data = data.get("review")
-    if not isinstance(data, list) or not data:
-        raise ReviewFileError(f'{path}: expected a non-empty list of decisions (or {{"review": [...]}})')
+        data = files.json_list(path, "review", "decisions")
+    except ValueError as exc:
+        raise ReviewFileError(str(exc)) from None
     entries = [_entry(path, i, item) for i, item in enumerate(data)]
     _refuse_conflicts(path, entries)
     return tuple(entries)
