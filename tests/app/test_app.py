@@ -10,6 +10,7 @@ runs here. A handful of short CMU clips keeps the tier to a few minutes.
 
 from __future__ import annotations
 
+import json
 import shlex
 import signal
 import subprocess
@@ -19,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.core.helpers import digest
+from tests.core.helpers import REVIEWED_WALK, digest, reviewed_walk_file
 from tests.realblender import extension
 from tests.realblender.binaries import TRACEBACK, Blender, blenders, require, version_of
 from twist_refiner.core import bvh as B
@@ -250,6 +251,37 @@ def test_command_refines_clips_exit_0(blender: Blender, installed: Path, tmp_pat
     assert done.returncode == EXIT_OK, context
     assert report.is_file() and '"status": "ok"' in report.read_text()
     assert_refined(made, tmp_path / "out")
+
+
+@pytest.mark.parametrize("path", ["bvh path", "through Blender"])
+def test_command_carries_out_a_review_file(blender: Blender, installed: Path, tmp_path: Path, path: str):
+    """Accept a row held for review and ignore a corrected one, on the BVH path and through Blender's
+    importer (the Blender job, `refine_object`)."""
+    src = tmp_path / "walk.bvh"
+    clean, twisted = reviewed_walk_file(src)
+    decisions = [
+        {"file": str(src), "bone": bone, "first_frame": first, "last_frame": last, "decision": what}
+        for (bone, first, last, _), what in zip(REVIEWED_WALK.values(), ("accept", "ignore"), strict=True)
+    ]
+    (tmp_path / "review.json").write_text(json.dumps(decisions))
+    report = tmp_path / "report.json"
+    options = ["--report", str(report), "--review", str(tmp_path / "review.json")]
+    options += ["--bvh-through-blender"] if path == "through Blender" else []
+    done = blender.run(*fill(readme_command("-c"), [src], tmp_path / "out", *options), home=installed, cwd=tmp_path)
+    context = no_traceback(done)
+    assert done.returncode == EXIT_OK, context
+    (record,) = json.loads(report.read_text())["files"]
+    status = {iv["bone"]: iv["status"] for iv in record["intervals"]}
+    assert status == {"LeftArm": "corrected", "RightUpLeg": "ignored"} and record["warnings"] == [], context
+    out = B.read(tmp_path / "out" / "walk.bvh")
+    for bone, reference, limit in (
+        ("LeftArm", clean, 0.05),
+        ("RightUpLeg", twisted, 1e-6),
+        ("RightLeg", twisted, 1e-6),
+    ):
+        i = out.index(bone)
+        moved = np.degrees(Q.angle_between(out.local_rotations(i), reference.local_rotations(i)))
+        assert moved.max() < limit, (bone, moved.max())
 
 
 @pytest.mark.parametrize(

@@ -251,6 +251,8 @@ def test_summary_and_progress_lines():
     assert summary["files_per_second"] == 1.5 and summary["frames_per_second"] == 50.0
     assert summary["seconds"] == {"import": 0.5, "engine": 0.25, "export": 0.125, "total": 1.0}
     assert report.progress_line(1, 3, ok) == "[1/3] a.bvh: 1 interval on 1 bone (1.0 s)"
+    ok.warnings.append("review: no interval of A 1-9 to accept")
+    assert report.progress_line(1, 3, ok) == "[1/3] a.bvh: 1 interval on 1 bone, 1 warning (1.0 s)"
     assert report.progress_line(2, 3, failed) == "[2/3] b.bvh: ERROR: the file is empty"
     assert report.progress_line(3, 3, skipped) == "[3/3] c.bvh: skipped: out/c.bvh exists"
     assert report.done_line(summary, 2.0, "r.json").startswith("Done: 1 ok, 1 failed, 1 skipped of 3 file(s)")

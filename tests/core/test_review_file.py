@@ -47,6 +47,7 @@ def test_a_review_file_corrects_a_held_row_and_leaves_an_ignored_one_as_it_was(t
     (record,) = json.loads((tmp_path / "r.json").read_text())["files"]
     assert record["warnings"] == ['"walk": review: no interval of LeftLeg 101-200 to accept']
     assert record["counts"]["corrected"] == 1
+    assert "walk.bvh: 2 intervals on 2 bones, 1 warning" in done.stdout  # the console says one was not done
 
     out = B.read(tmp_path / "out" / "walk.bvh")
     arm = clean.index(held)

@@ -259,6 +259,8 @@ def progress_line(done: int, total: int, record: FileRecord) -> str:
         return f"[{done}/{total}] {name}: skipped: {record.error}"
     c = record.counts
     what = f"{plural(c.intervals, 'interval')} on {plural(c.bones_flagged, 'bone')}"
+    if record.warnings:  # a decision of the review not carried out, a chain left out: the report says which
+        what += f", {plural(len(record.warnings), 'warning')}"
     if record.output is None:
         what += " (detect only)"
     return f"[{done}/{total}] {name}: {what} ({record.seconds.total:.1f} s)"
