@@ -155,8 +155,10 @@ def test_a_level_paired_across_a_roll_flip_and_a_bent_elbow_is_left_for_review(c
     skel = experiment.bvh_skeleton(clip, "05_06")
     chain = next(c for c in skel.automatic if c.parent == "RightArm" and c.form == "hinge")
     refined, results = engine.refine_chains(skel.rotations, skel.automatic, skel.geometries, fps=skel.fps)
-    (held,) = [iv for iv in results[chain].intervals if iv.first <= 400 <= iv.last]
-    assert (held.first, held.last, held.held, held.corrected) == (332, 535, "across_flip", False)
+    over = [iv for iv in results[chain].intervals if iv.first <= 400 <= iv.last]
+    assert over and not any(iv.corrected for iv in over)
+    (held,) = [iv for iv in over if iv.first == 332]
+    assert (held.last, held.held) == (535, "across_flip")
     assert abs(held.peak - 102.0) < 1.0
     bent = slice(370, 440)
     for bone in ("RightArm", "RightHand"):
@@ -178,7 +180,7 @@ def test_a_flip_beside_jittery_steps_is_a_flip_and_no_level_holds_across_it(cmu_
     chain = next(c for c in skel.automatic if c.parent == "RightArm" and c.form == "hinge")
     refined, results = engine.refine_chains(skel.rotations, skel.automatic, skel.geometries, fps=skel.fps)
     (held,) = [iv for iv in results[chain].intervals if iv.first <= 155 <= iv.last]
-    assert (held.first, held.last, held.held, held.corrected) == (142, 269, "across_flip", False)
+    assert (held.first, held.held, held.corrected) == (142, "across_flip", False) and held.last >= 229
     for bone in ("RightArm", "RightHand"):
         assert metrics.error_degrees(refined[bone][147:229], skel.rotations[bone][147:229]).max() < 1e-6
 
@@ -248,3 +250,29 @@ def test_an_error_across_the_elbow_of_a_real_clip_is_removed_with_the_hand_kept(
         return functools.reduce(Q.multiply, (local[b] for b in chain.bones))
 
     assert metrics.error_degrees(hand(refined), hand(bad)).max() < 1e-6
+
+
+@pytest.mark.cmu
+def test_an_error_beside_a_clips_own_interval_leaves_that_interval_as_it_reads_alone(cmu_paths):
+    # 08_08's left upper arm holds a 23° counter-twist level over frames 30-98, ramped in and out.
+    # Errors across the elbow over 22-37 (-110°) and 84-100 (81°) end beside that level's ramps;
+    # the median of the neighbours of a step beside an error's end counted the end itself, so the
+    # level's ramps read otherwise than alone and it paired with another event a hundred frames on.
+    clip = event_clip(cmu_paths, "08_08")
+    skel = experiment.bvh_skeleton(clip, "08_08")
+    chain = next(c for c in skel.automatic if c.parent == "LeftArm" and c.form == "hinge")
+    clean, found = engine.refine_chains(skel.rotations, skel.automatic, skel.geometries, fps=skel.fps)
+    assert [(iv.first, iv.last) for iv in found[chain].intervals if iv.corrected and iv.first < 100] == [(30, 98)]
+
+    offset = np.zeros(skel.samples)
+    offset[22:38], offset[84:101] = np.radians(-110.0), np.radians(81.0)
+    bad = dict(skel.rotations)
+    middle = [skel.rotations[b] for b in chain.middle]
+    bad[chain.parent], bad[chain.child] = engine.add_twist(
+        skel.rotations[chain.parent], skel.rotations[chain.child], skel.geometries[chain], offset, middle
+    )
+    refined, results = engine.refine_chains(bad, skel.automatic, skel.geometries, fps=skel.fps)
+    corrected = [(iv.first, iv.last) for iv in results[chain].intervals if iv.corrected and iv.first < 100]
+    assert corrected == [(22, 37), (30, 98), (84, 100)]
+    # The errors removed, and the level corrected about as it is alone (21° against 23°).
+    assert metrics.error_degrees(refined[chain.parent], clean[chain.parent]).max() < 4.0

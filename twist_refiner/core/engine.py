@@ -421,6 +421,28 @@ def _local_baseline(x: np.ndarray) -> np.ndarray:
     return 0.5 * (np.maximum(low[..., :-3], low[..., 3:]) + np.minimum(high[..., :-3], high[..., 3:]))
 
 
+SURE_JUMP = 6.0
+"""A step whose counter-twist stands out from its neighbours' median by more than this many of the chain's
+first tolerances is a jump beyond doubt (`_counter_baseline`)."""
+
+
+def _counter_baseline(counter: np.ndarray, tau: float) -> np.ndarray:
+    """The median of each step's neighbours (`_local_baseline`), with a jump beyond doubt among them counted
+    as its own neighbours' median.
+
+    A median of four moves by a rank when one of them is an error's onset, so the natural steps
+    beside a large error would read differently with it than without it, and a natural ramp next
+    to an injected error (or a real one) would pair differently. The jump itself is still read
+    against its neighbours as they are.
+    """
+    baseline = _local_baseline(counter)
+    reading = np.abs(Q.wrap(counter - baseline))
+    sure = reading > (SURE_JUMP * np.maximum(tau, NOISE_FACTOR * 1.4826 * _median(reading)))[..., None]
+    if not sure.any():
+        return baseline
+    return _local_baseline(np.where(sure, baseline, counter))
+
+
 class Jumps(NamedTuple):
     """Steps of one chain that counter-twist: step k lies between samples k and k + 1."""
 
@@ -484,7 +506,7 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     # each other's median, so each suspect step (any signal out of line) is measured
     # again below against the nearest steps of the chain that are not suspect.
     other_rise = other - _local_baseline(other)
-    local = [Q.wrap(counter - _local_baseline(counter)), Q.wrap(common - _local_baseline(common)), other_rise]
+    local = [Q.wrap(counter - _counter_baseline(counter, tau)), Q.wrap(common - _local_baseline(common)), other_rise]
     # Against the median of its neighbours, noise stays noise while a ramp's inside
     # does not stand out: this first reading is what local noise is measured on.
     first_reading = np.abs(local[0])
