@@ -253,10 +253,11 @@ def test_a_level_held_across_a_roll_flip_is_listed_for_review_and_the_bent_arm_l
 ) -> None:
     """CMU 05_06 as captured: the right upper arm's roll flips up at frames 333-346 and down at 530-538.
     Paired, they would hold 102° across the flip back at 355-365 and across 371-441, where the elbow
-    bends to 135° and the roll is plain to see. Refine Twist lists the pair for review, as a roll flip,
-    and the arm and hand there keep their keys."""
+    bends to 135° and the roll is plain to see. Refine Twist lists the pair for review, as a roll flip
+    (and the level of the earlier flip up at 219, held across the same flips, too), and the arm and
+    hand there keep their keys."""
     obj = import_bvh(cmu_clip("05_06"))
-    row = _refined_row_over(obj, ("RightArm", "RightHand"), 400, kept=(371, 441))
+    row = _refined_row_over(obj, ("RightArm", "RightHand"), 470, kept=(371, 441))
     assert (row.frame_start, row.frame_end, row.status, row.applied) == (333, 536, "ROLL_FLIP", False), _rows(obj)
     assert round(row.peak) == 102 and "flips inside it" in row.reason and "left as it is" in row.reason
 
@@ -279,16 +280,17 @@ def test_a_slight_level_held_for_long_is_listed_for_review_and_the_arm_left_as_i
 def test_a_long_offset_the_twist_inside_outdoes_is_listed_for_review_and_the_arm_left_as_it_was(
     import_bvh, cmu_clip
 ) -> None:
-    """CMU 05_04 as captured: the right upper arm's counter-twist steps by -72° at frame 613 and back at
-    810. In between the elbow bends to 85° and straightens twice and the forearm turns with it, the
-    counter-twist moving by more than those 72°: no level holds between the two ends. Refine Twist lists
-    the pair for review with its size and length, and the arm and hand between keep their keys."""
+    """CMU 05_04 as captured: the right upper arm's counter-twist steps by -20° at frame 604 and -72° at
+    613, and back at 810. In between the elbow bends to 85° and straightens twice and the forearm turns
+    with it, the counter-twist moving by more than those 87°: no level holds between the two ends.
+    Refine Twist lists the pair for review with its size and length, and the arm and hand between keep
+    their keys."""
     from twist_refiner import panels
 
     obj = import_bvh(cmu_clip("05_04"))
     row = _refined_row_over(obj, ("RightArm", "RightHand"), 700, kept=(640, 800))
-    assert (row.frame_start, row.frame_end, row.status, row.applied) == (613, 810, "WANDERING", False), _rows(obj)
-    assert "lasts 198 frames" in row.reason and "offset of 72.3°" in row.reason and "left as it is" in row.reason
+    assert (row.frame_start, row.frame_end, row.status, row.applied) == (604, 810, "WANDERING", False), _rows(obj)
+    assert "lasts 207 frames" in row.reason and "offset of 87.3°" in row.reason and "left as it is" in row.reason
     results = obj.animation_data.action.twist_refiner_results
     assert "1 left for review (level not held)" in panels.status_counts(results.intervals)
 
