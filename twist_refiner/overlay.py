@@ -66,6 +66,8 @@ def shade_rects(context) -> list[tuple[float, float, tuple]]:
     out = []
     for i, iv in enumerate(res.intervals):
         status = "ignored" if iv.state == "IGNORED" else iv.status.lower()
+        if status in outcome.FLAGGED_ONLY and outcome.refine_corrects(status, iv.state):
+            status = "to_correct"  # a held row the review accepted: the next Refine Twist corrects it
         out.append((iv.frame_start - 0.5, iv.frame_end + 0.5, status_color(status, i == res.active_index)))
     return out
 

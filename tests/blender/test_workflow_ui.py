@@ -367,7 +367,7 @@ def test_an_interval_held_for_review_and_accepted_is_corrected_the_others_left_a
     review and refining again corrects it, the hand keeping its global orientation; the leg's row, not
     accepted, stays flagged with its keys as they were. A roll flip or a jump that never returns has no
     return to bound its offset: its Accept stays off (checked on the panel's rule)."""
-    from twist_refiner import panels
+    from twist_refiner import overlay, panels
     from twist_refiner.core import outcome
     from twist_refiner.core import quaternion as Q
 
@@ -383,6 +383,9 @@ def test_an_interval_held_for_review_and_accepted_is_corrected_the_others_left_a
     assert panels.refine_plan(res.intervals) == plan
     plot = _plot(obj)  # the twist plot previews the correction the accepted row will get
     assert plot.after_label == "preview"
+    with bpy.context.temp_override(object=obj, active_object=obj):  # and the timeline shades it to correct
+        shade = overlay.shade_rects(bpy.context)[index][2]
+    assert shade[:3] == overlay.STATUS_COLORS["to_correct"][:3]
     assert abs(_level(plot.after.parent, plot.after.frames, plot.first, plot.last)) < 3.0
     before, held = snapshot(obj, ("co",)), _child_global(obj, ARM)
     assert _run(obj, bpy.ops.anim.refine_twist, min_confidence=1.0) == {"FINISHED"}
