@@ -2,7 +2,7 @@
 """The review's decisions, in frames, turned into the engine's sample ranges.
 
 An animator accepts or ignores rows in the panel; a pipeline gives the same decisions to the
-batch and the console command in a review file (`pipeline.review`). Both reach the engine here:
+batch and the console command in a review file (`pipeline.review_file`). Both reach the engine here:
 an ignored range is left out of `keep`, an accepted one goes to `accept` (`engine.refine_chains`),
 and the rows read back from the kept samples (`refine_bvh.frame_intervals`).
 """

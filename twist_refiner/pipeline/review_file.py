@@ -18,7 +18,7 @@ from ..core.decisions import Decisions
 from . import files
 
 DECISIONS = ("accept", "ignore")
-MET = {"accept": ("corrected", "to_correct"), "ignore": ("ignored",)}
+MET = {"accept": ("corrected", "blended", "to_correct"), "ignore": ("ignored",)}
 """The report statuses that show a decision was carried out."""
 
 
