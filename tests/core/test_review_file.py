@@ -4,6 +4,9 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -119,3 +122,24 @@ def test_review_decisions_travel_to_workers_unchanged(tmp_path):
     ).options
     assert options.review[0].object == "X" and options.review[0].file == str(Path("a.bvh").resolve())
     assert arguments.Options.from_json(json.loads(json.dumps(options.to_json()))) == options
+
+
+def readme_review_snippet() -> str:
+    """The README's Python lines that turn a report into a review file."""
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    start = text.index("```python", text.index("is turned into a review file")) + len("```python")
+    return textwrap.dedent(text[start : text.index("```", start)])
+
+
+def test_the_readmes_lines_turn_a_report_into_a_review_the_next_run_carries_out(tmp_path):
+    src = tmp_path / "walk.bvh"
+    reviewed_walk_file(src)
+    first = console(src, "--output", tmp_path / "out", "--report", tmp_path / "report.json", "--detect-only")
+    assert first.returncode == 0, first.stderr
+    made = subprocess.run([sys.executable, "-c", readme_review_snippet()], cwd=tmp_path, capture_output=True, text=True)
+    assert made.returncode == 0, made.stderr
+    done = console(
+        src, "--output", tmp_path / "out", "--report", tmp_path / "r.json", "--review", tmp_path / "review.json"
+    )
+    assert done.returncode == 0, done.stderr
+    assert rows(tmp_path / "r.json")["LeftArm"]["reason"].startswith("accepted in the review")
