@@ -146,6 +146,13 @@ def test_real_roll_flips_across_the_elbow_are_flagged_and_cleanly_corrected(cmu_
         assert check.largest_step <= 10.0 and check.child_moved <= 0.1, check
 
 
+def default_run(skel: experiment.Skeleton, parent: str):
+    """A default run of the clip as it is, and `parent`'s chain across the hinge: (chain, refined, results)."""
+    chain = next(c for c in skel.automatic if c.parent == parent and c.form == "hinge")
+    refined, results = engine.refine_chains(skel.rotations, skel.automatic, skel.geometries, fps=skel.fps)
+    return chain, refined, results
+
+
 @pytest.mark.cmu
 def test_a_level_paired_across_a_roll_flip_and_a_bent_elbow_is_left_for_review(cmu_paths):
     # 05_06's right upper arm: the roll flip up at frames 332-345 and the one down at 529-537 pair as
@@ -153,8 +160,7 @@ def test_a_level_paired_across_a_roll_flip_and_a_bent_elbow_is_left_for_review(c
     # the elbow bends to 135° and the upper arm's roll is plain to see.
     clip = event_clip(cmu_paths, "05_06")
     skel = experiment.bvh_skeleton(clip, "05_06")
-    chain = next(c for c in skel.automatic if c.parent == "RightArm" and c.form == "hinge")
-    refined, results = engine.refine_chains(skel.rotations, skel.automatic, skel.geometries, fps=skel.fps)
+    chain, refined, results = default_run(skel, "RightArm")
     over = [iv for iv in results[chain].intervals if iv.first <= 400 <= iv.last]
     assert over and not any(iv.corrected for iv in over)
     (held,) = [iv for iv in over if iv.first == 332]
@@ -177,8 +183,7 @@ def test_a_flip_beside_jittery_steps_is_a_flip_and_no_level_holds_across_it(cmu_
     skel = experiment.bvh_skeleton(clip, "05_19")
     flips = [f for f in flip_scan.scan(clip, skel.hinges, "05_19") if f.chain.parent == "RightArm"]
     assert [(f.first, f.last) for f in flips if 140 <= f.first <= 170] == [(153, 160)]
-    chain = next(c for c in skel.automatic if c.parent == "RightArm" and c.form == "hinge")
-    refined, results = engine.refine_chains(skel.rotations, skel.automatic, skel.geometries, fps=skel.fps)
+    chain, refined, results = default_run(skel, "RightArm")
     (held,) = [iv for iv in results[chain].intervals if iv.first <= 155 <= iv.last]
     assert (held.first, held.held, held.corrected) == (142, "across_flip", False) and held.last >= 229
     for bone in ("RightArm", "RightHand"):
@@ -260,8 +265,7 @@ def test_an_error_beside_a_clips_own_interval_leaves_that_interval_as_it_reads_a
     # level's ramps read otherwise than alone and it paired with another event a hundred frames on.
     clip = event_clip(cmu_paths, "08_08")
     skel = experiment.bvh_skeleton(clip, "08_08")
-    chain = next(c for c in skel.automatic if c.parent == "LeftArm" and c.form == "hinge")
-    clean, found = engine.refine_chains(skel.rotations, skel.automatic, skel.geometries, fps=skel.fps)
+    chain, clean, found = default_run(skel, "LeftArm")
     assert [(iv.first, iv.last) for iv in found[chain].intervals if iv.corrected and iv.first < 100] == [(30, 98)]
 
     offset = np.zeros(skel.samples)
