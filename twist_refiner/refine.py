@@ -296,17 +296,19 @@ def _detect(
     fps = scene_fps(scene)
     # Sparse keys are further apart than a frame: the threshold is per second, so scale it.
     sample_rate = fps / float(np.median(np.diff(timeline)))
-    given = review or decisions.Decisions()
-    keep = decisions.kept_ranges(
-        _reviewed_samples(target.action, timeline, used, "IGNORED", given.ignore), len(timeline)
-    )
-    accept = _reviewed_samples(target.action, timeline, used, "ACCEPTED", given.accept)
+    reviewed = _reviewed_ranges(target.action, timeline, used, review or decisions.Decisions())
     if progress is not None:
         progress(0, len(used))
     try:
         # All chains in one call: the engine finds their jumps in vectorized passes over blocks of chains.
         current, chain_results = engine.refine_chains(
-            samples.rotations, used, samples.geometries, fps=sample_rate, settings=settings, keep=keep, accept=accept
+            samples.rotations,
+            used,
+            samples.geometries,
+            fps=sample_rate,
+            settings=settings,
+            keep=reviewed.keep,
+            accept=reviewed.accept,
         )
     except ValueError as exc:
         raise RefineError(str(exc)) from None
@@ -328,7 +330,7 @@ def _detect(
         target.limits is not None,
         settings.min_confidence,
     )
-    kept = decisions.kept_samples(keep, chain_results, len(timeline))
+    kept = decisions.kept_samples(reviewed.keep, chain_results, len(timeline))
     intervals = refine_bvh.frame_intervals(chain_results, detect_only, bounds, timeline, kept, partial)
     too_long = rate_advice.too_long_count(chain_results, bounds)
     advice = ""
@@ -347,14 +349,15 @@ def _detect(
     return _Detection(current, intervals, advice)
 
 
-def _reviewed_samples(
-    action, timeline: np.ndarray, chains: list[Chain], state: str, extra: dict[str, decisions.FrameRanges]
-):
-    """Per chain, the sample ranges of the intervals the review gave `state` (stored with the action,
-    and `extra`: parent bone -> frame ranges a review file gives), or None if none has it."""
-    stored = results.reviewed_ranges(action, state)
-    return decisions.per_chain(
-        chains, timeline, lambda c: stored.get((c.parent, c.child), []) + extra.get(c.parent, [])
+def _reviewed_ranges(action, timeline: np.ndarray, chains: list[Chain], review: decisions.Decisions):
+    """The engine's ranges of the rows the review stored with the action ignored or accepted, and of a
+    review file's decisions (`review`: parent bone -> frame ranges)."""
+    ignored, accepted = results.reviewed_ranges(action, "IGNORED"), results.reviewed_ranges(action, "ACCEPTED")
+    return decisions.engine_ranges(
+        chains,
+        timeline,
+        lambda c: ignored.get((c.parent, c.child), []) + review.ignore.get(c.parent, []),
+        lambda c: accepted.get((c.parent, c.child), []) + review.accept.get(c.parent, []),
     )
 
 

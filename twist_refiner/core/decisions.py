@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -27,7 +28,7 @@ class Decisions:
     ignore: dict[str, FrameRanges] = field(default_factory=dict)
 
 
-def sample_ranges(timeline: np.ndarray, frame_ranges: FrameRanges) -> list[tuple[int, int]]:
+def _sample_ranges(timeline: np.ndarray, frame_ranges: FrameRanges) -> list[tuple[int, int]]:
     """Frame ranges -> inclusive sample index ranges on `timeline` (each sample's frame)."""
     out = []
     for start, end in frame_ranges:
@@ -38,7 +39,7 @@ def sample_ranges(timeline: np.ndarray, frame_ranges: FrameRanges) -> list[tuple
     return out
 
 
-def complement(samples: int, ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
+def _complement(samples: int, ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
     """The sample ranges of 0..samples-1 not covered by `ranges` (inclusive pairs)."""
     out, start = [], 0
     for first, last in sorted(ranges):
@@ -50,17 +51,30 @@ def complement(samples: int, ranges: list[tuple[int, int]]) -> list[tuple[int, i
     return out
 
 
-def per_chain(
-    chains: list[Chain], timeline: np.ndarray, frames_of: Callable[[Chain], FrameRanges]
-) -> dict[Chain, list[tuple[int, int]]] | None:
+class EngineRanges(NamedTuple):
+    """What `engine.refine_chains` takes of a review: `keep` and `accept`, chain -> sample ranges (None: none)."""
+
+    keep: dict[Chain, list[tuple[int, int]]] | None
+    accept: dict[Chain, list[tuple[int, int]]] | None
+
+
+def engine_ranges(
+    chains: list[Chain],
+    timeline: np.ndarray,
+    ignored: Callable[[Chain], FrameRanges],
+    accepted: Callable[[Chain], FrameRanges],
+) -> EngineRanges:
+    """A chain's ignored and accepted frame ranges (`ignored(chain)`, `accepted(chain)`) on `timeline`: the
+    samples the engine may correct (all but the ignored) and those it corrects even where it would hold them."""
+    ignore = _per_chain(chains, timeline, ignored)
+    keep = None if ignore is None else {c: _complement(len(timeline), r) for c, r in ignore.items()}
+    return EngineRanges(keep, _per_chain(chains, timeline, accepted))
+
+
+def _per_chain(chains: list[Chain], timeline: np.ndarray, frames_of: Callable[[Chain], FrameRanges]):
     """Chain -> the sample ranges of its frame ranges `frames_of(chain)`, or None when no chain has one."""
-    ranges = {c: sample_ranges(timeline, frames_of(c)) for c in chains}
+    ranges = {c: _sample_ranges(timeline, frames_of(c)) for c in chains}
     return ranges if any(ranges.values()) else None
-
-
-def kept_ranges(ignored: dict[Chain, list[tuple[int, int]]] | None, samples: int):
-    """Per chain, the sample ranges the engine may correct (all but the ignored), or None if none is."""
-    return None if ignored is None else {c: complement(samples, r) for c, r in ignored.items()}
 
 
 def kept_samples(keep, chains, samples: int) -> dict[Chain, np.ndarray] | None:

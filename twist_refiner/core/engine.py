@@ -421,6 +421,16 @@ def _local_baseline(x: np.ndarray) -> np.ndarray:
     return 0.5 * (np.maximum(low[..., :-3], low[..., 3:]) + np.minimum(high[..., :-3], high[..., 3:]))
 
 
+def _noise(x: np.ndarray) -> np.ndarray:
+    """A robust standard deviation of the absolute readings `x` along the last axis (1.4826 x their median)."""
+    return 1.4826 * _median(x)
+
+
+def _tolerance(noise: np.ndarray, tau: float) -> np.ndarray:
+    """Radians per step: the threshold `tau`, raised to NOISE_FACTOR of a chain's `noise` where that is more."""
+    return np.maximum(tau, NOISE_FACTOR * noise)
+
+
 SURE_JUMP = 6.0
 """A step whose counter-twist stands out from its neighbours' median by more than this many of the chain's
 first tolerances is a jump beyond doubt (`_counter_baseline`)."""
@@ -437,7 +447,7 @@ def _counter_baseline(counter: np.ndarray, tau: float) -> np.ndarray:
     """
     baseline = _local_baseline(counter)
     reading = np.abs(Q.wrap(counter - baseline))
-    sure = reading > (SURE_JUMP * np.maximum(tau, NOISE_FACTOR * 1.4826 * _median(reading)))[..., None]
+    sure = reading > (SURE_JUMP * _tolerance(_noise(reading), tau))[..., None]
     if not sure.any():
         return baseline
     return _local_baseline(np.where(sure, baseline, counter))
@@ -512,14 +522,13 @@ def _find_jumps(signals: Signals, limits: Limits) -> list[ChainJumps]:
     first_reading = np.abs(local[0])
     sharp = first_reading > tau
     suspect = sharp | (np.abs(local[1]) > tau) | (other_rise > tau)
-    first_noise = 1.4826 * _median(first_reading)
-    _grow_ramps(counter, suspect, np.maximum(tau, NOISE_FACTOR * first_noise), limits.ramp)
+    first_noise = _noise(first_reading)
+    _grow_ramps(counter, suspect, _tolerance(first_noise, tau), limits.ramp)
     _remeasure_suspects((counter, common, other), local, suspect)
     jump, common_step, other_step = local
     # The chain's own noise, measured once the jumps no longer spoil their neighbours.
     size, common_size = np.abs(jump), np.abs(common_step)
-    noise = 1.4826 * _median(size)
-    tolerance = np.maximum(tau, NOISE_FACTOR * noise)
+    tolerance = _tolerance(_noise(size), tau)
     unusual = 0.5 * common_size + np.maximum(0.0, other_step)
     purity = size / (size + unusual + 1e-12)
     large = size > tolerance[:, None]
@@ -599,7 +608,7 @@ def _stands_out(
     around = cols[:, None] + offsets
     around = np.where(around < 0, around + span, np.where(around > last, around - span, around))
     around = np.minimum(np.maximum(around, 0), last)  # np.clip, without its per-call cost
-    local = 1.4826 * _median(_gather(reading, rows[:, None], around))
+    local = _noise(_gather(reading, rows[:, None], around))
     burst = local > BURST * noise[rows]
     return ~burst | (np.abs(_gather(jump, rows, cols)) > LOCAL_FACTOR * local)
 

@@ -229,7 +229,7 @@ def refine_bvh(
     hinge taking the form this clip's rotations support (`chain_forms`). name: what the
     messages call the armature (the importer names it after the file). rig: `import_rig(clip)` and
     candidates: `detected_chains(clip, rig)`, if the caller has made them already. review: frame
-    ranges accepted and ignored per chain parent bone (a review file's, `pipeline.review`). Raises RefineError (or
+    ranges accepted and ignored per chain parent bone (a review file's, `pipeline.review_file`). Raises RefineError (or
     bvh.BVHError for a joint without three rotation channels) with a message for the user.
     """
     t0 = time.perf_counter()
@@ -252,13 +252,12 @@ def refine_bvh(
     fps = clip.fps
     timeline = np.arange(clip.frame_count) + FIRST_FRAME
     review = review or decisions.Decisions()
-    keep = decisions.kept_ranges(
-        decisions.per_chain(used, timeline, lambda c: review.ignore.get(c.parent, [])), clip.frame_count
+    reviewed = decisions.engine_ranges(
+        used, timeline, lambda c: review.ignore.get(c.parent, []), lambda c: review.accept.get(c.parent, [])
     )
-    accept = decisions.per_chain(used, timeline, lambda c: review.accept.get(c.parent, []))
     try:
         current, results = engine.refine_chains(
-            rotations, used, geometries, fps=fps, settings=settings, keep=keep, accept=accept
+            rotations, used, geometries, fps=fps, settings=settings, keep=reviewed.keep, accept=reviewed.accept
         )
     except ValueError as exc:
         raise RefineError(str(exc)) from None
@@ -270,7 +269,7 @@ def refine_bvh(
         False,
         settings.min_confidence,
     )
-    kept = decisions.kept_samples(keep, results, clip.frame_count)
+    kept = decisions.kept_samples(reviewed.keep, results, clip.frame_count)
     intervals = frame_intervals(results, detect_only, bounds, timeline, kept)
     too_long = rate_advice.too_long_count(results, bounds)
     if too_long:  # the rate is the file's own Frame Time: no other rate to try
